@@ -1,0 +1,329 @@
+"""Calibration boards: the board spec, its 3D points, and printable files at true scale.
+
+Board frame: x right, y down, z into the board, origin at the top-left tag's top-left corner
+(the top-left corner of its black border square), tags upright (readable) in the board image.
+Each tag contributes 5 points: its corners TL, TR, BR, BL and its centre.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+
+__all__ = [
+    "Board",
+    "BoardError",
+    "load_board",
+    "APRILTAG_DICTIONARIES",
+]
+
+APRILTAG_DICTIONARIES = {
+    "tag16h5": cv2.aruco.DICT_APRILTAG_16h5,
+    "tag25h9": cv2.aruco.DICT_APRILTAG_25h9,
+    "tag36h10": cv2.aruco.DICT_APRILTAG_36h10,
+    "tag36h11": cv2.aruco.DICT_APRILTAG_36h11,
+}
+
+BOARD_TYPES = ("apriltag_grid", "chessboard", "circles", "charuco")
+
+# Keys each board type needs in its YAML; everything else has a default.
+_REQUIRED = {
+    "apriltag_grid": ("rows", "cols", "tag_size_m", "tag_spacing_m"),
+    "chessboard": ("rows", "cols", "square_size_m"),
+    "circles": ("rows", "cols", "spacing_m"),
+    "charuco": ("rows", "cols", "square_size_m", "marker_size_m"),
+}
+
+
+class BoardError(ValueError):
+    """A board file is missing a key, has a wrong value, or cannot be read."""
+
+
+@dataclass(frozen=True)
+class Board:
+    """A planar calibration target.
+
+    For ``apriltag_grid`` boards ``rows``/``cols`` count tags; ``tag_size_m`` is the side of a tag's
+    black border square and ``tag_spacing_m`` the gap between neighbouring tags. ``id_order`` is
+    ``"top_down"`` (ids run left→right, then top→bottom, as in DESIGN.md) or ``"bottom_up"`` (Kalibr:
+    tag 0 at the bottom-left of the printed grid, ids run left→right, then bottom→top).
+    """
+
+    rows: int
+    cols: int
+    type: str = "apriltag_grid"
+    family: str = "tag36h11"
+    border_bits: int = 1
+    tag_size_m: float = 0.0
+    tag_spacing_m: float = 0.0
+    first_id: int = 0
+    excluded_ids: tuple[int, ...] = ()
+    id_order: str = "top_down"
+    # chessboard / charuco / circles (see the real-boards issue)
+    square_size_m: float = 0.0
+    marker_size_m: float = 0.0
+    spacing_m: float = 0.0
+    symmetric: bool = True
+    dictionary: str = ""
+    name: str = ""
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.type not in BOARD_TYPES:
+            raise BoardError(f"unknown board type {self.type!r}; expected one of {', '.join(BOARD_TYPES)}")
+        if self.rows < 1 or self.cols < 1:
+            raise BoardError(f"board rows and cols must be positive, got rows={self.rows} cols={self.cols}")
+        if self.type == "apriltag_grid":
+            if self.family not in APRILTAG_DICTIONARIES:
+                raise BoardError(
+                    f"unknown AprilTag family {self.family!r}; expected one of {', '.join(APRILTAG_DICTIONARIES)}"
+                )
+            if self.tag_size_m <= 0 or self.tag_spacing_m < 0:
+                raise BoardError("tag_size_m must be > 0 and tag_spacing_m >= 0")
+            if self.border_bits not in (1, 2):
+                raise BoardError(f"border_bits must be 1 or 2, got {self.border_bits}")
+            if self.id_order not in ("top_down", "bottom_up"):
+                raise BoardError(f"id_order must be 'top_down' or 'bottom_up', got {self.id_order!r}")
+            n_dict = cv2.aruco.getPredefinedDictionary(APRILTAG_DICTIONARIES[self.family]).bytesList.shape[0]
+            if self.first_id < 0 or self.first_id + self.rows * self.cols > n_dict:
+                raise BoardError(
+                    f"ids {self.first_id}..{self.first_id + self.rows * self.cols - 1} do not fit in "
+                    f"{self.family} ({n_dict} codes)"
+                )
+
+    # ----------------------------------------------------------------------------------------- ids
+    @property
+    def pitch_m(self) -> float:
+        """Distance between the top-left corners of neighbouring tags."""
+        return self.tag_size_m + self.tag_spacing_m
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        """Width and height of the pattern (tags only, no margin), metres."""
+        if self.type == "apriltag_grid":
+            return (self.cols * self.tag_size_m + (self.cols - 1) * self.tag_spacing_m,
+                    self.rows * self.tag_size_m + (self.rows - 1) * self.tag_spacing_m)
+        if self.type == "circles":
+            w = (self.cols - 1) * self.spacing_m * (1.0 if self.symmetric else 2.0)
+            return (w, (self.rows - 1) * self.spacing_m)
+        # chessboard / charuco: rows/cols count squares for charuco, inner corners for chessboard
+        n_c, n_r = (self.cols, self.rows) if self.type == "charuco" else (self.cols + 1, self.rows + 1)
+        return (n_c * self.square_size_m, n_r * self.square_size_m)
+
+    def tag_grid_position(self, tag_id: int) -> tuple[int, int]:
+        """(row, col) of a tag in the board image (row 0 at the top)."""
+        k = tag_id - self.first_id
+        if not 0 <= k < self.rows * self.cols:
+            raise KeyError(f"tag id {tag_id} is not on this board")
+        r, c = divmod(k, self.cols)
+        if self.id_order == "bottom_up":
+            r = self.rows - 1 - r
+        return r, c
+
+    @property
+    def tag_ids(self) -> np.ndarray:
+        """Ids of all usable tags, ascending, shape (N,)."""
+        ids = np.arange(self.first_id, self.first_id + self.rows * self.cols)
+        return ids[~np.isin(ids, np.asarray(self.excluded_ids, dtype=int))]
+
+    def has_id(self, tag_id: int) -> bool:
+        return bool(np.any(self.tag_ids == tag_id))
+
+    # ------------------------------------------------------------------------------------ geometry
+    def tag_points(self, ids: np.ndarray | list[int] | None = None) -> np.ndarray:
+        """3D board points for tags, shape (N, 5, 3): corners TL, TR, BR, BL, then the centre (z = 0)."""
+        if self.type != "apriltag_grid":
+            raise BoardError(f"tag_points() needs an apriltag_grid board, this one is {self.type!r}")
+        ids = self.tag_ids if ids is None else np.asarray(ids, dtype=int).reshape(-1)
+        s = self.tag_size_m
+        unit = np.array([[0, 0], [s, 0], [s, s], [0, s], [s / 2, s / 2]], dtype=np.float64)
+        out = np.zeros((len(ids), 5, 3), dtype=np.float64)
+        for i, tid in enumerate(ids):
+            r, c = self.tag_grid_position(int(tid))
+            out[i, :, 0] = unit[:, 0] + c * self.pitch_m
+            out[i, :, 1] = unit[:, 1] + r * self.pitch_m
+        return out
+
+    @property
+    def outline_m(self) -> np.ndarray:
+        """Corners of the pattern's bounding rectangle in the board frame, shape (4, 3)."""
+        w, h = self.size_m
+        return np.array([[0, 0, 0], [w, 0, 0], [w, h, 0], [0, h, 0]], dtype=np.float64)
+
+    # ----------------------------------------------------------------------------------- rendering
+    def tag_cells(self, tag_id: int) -> np.ndarray:
+        """The tag's cell pattern as a bool array (True = black), shape (n, n), n = code + 2*border."""
+        d = cv2.aruco.getPredefinedDictionary(APRILTAG_DICTIONARIES[self.family])
+        n = d.markerSize + 2 * self.border_bits
+        img = cv2.aruco.generateImageMarker(d, int(tag_id), n, borderBits=self.border_bits)
+        return img < 128
+
+    def render(self, px_per_m: float, margin_m: float | None = None) -> tuple[np.ndarray, float]:
+        """Render the board as an 8-bit image (black tags on white).
+
+        Returns the image (H, W) and ``margin_m``: board point (x, y) metres lies at pixel
+        ``((x + margin_m) * px_per_m - 0.5, (y + margin_m) * px_per_m - 0.5)`` (OpenCV pixel centres).
+        Cells are filled by area coverage, so edges are anti-aliased and unbiased.
+        """
+        if self.type != "apriltag_grid":
+            raise BoardError(f"render() supports apriltag_grid boards, this one is {self.type!r}")
+        if margin_m is None:
+            margin_m = max(self.tag_spacing_m, self.tag_size_m * 0.25)
+        w_m, h_m = self.size_m
+        W = int(np.ceil((w_m + 2 * margin_m) * px_per_m))
+        H = int(np.ceil((h_m + 2 * margin_m) * px_per_m))
+        # Supersample 4x then area-average: exact coverage to 1/16 px for any scale.
+        ss = 4
+        canvas = np.zeros((H * ss, W * ss), dtype=np.uint8)
+        f = px_per_m * ss
+        for tid in self.tag_ids:
+            r, c = self.tag_grid_position(int(tid))
+            cells = self.tag_cells(int(tid))
+            n = cells.shape[0]
+            cell = self.tag_size_m / n
+            x0 = margin_m + c * self.pitch_m
+            y0 = margin_m + r * self.pitch_m
+            for i, j in zip(*np.nonzero(cells), strict=True):
+                xa, ya = int(round((x0 + j * cell) * f)), int(round((y0 + i * cell) * f))
+                xb, yb = int(round((x0 + (j + 1) * cell) * f)), int(round((y0 + (i + 1) * cell) * f))
+                canvas[ya:yb, xa:xb] = 255
+        black = cv2.resize(canvas, (W, H), interpolation=cv2.INTER_AREA)
+        return (255 - black).astype(np.uint8), float(margin_m)
+
+    def to_svg(self, margin_m: float | None = None) -> str:
+        """SVG of the board in millimetres at true scale (black cells as merged rectangles per row)."""
+        if self.type != "apriltag_grid":
+            raise BoardError(f"to_svg() supports apriltag_grid boards, this one is {self.type!r}")
+        if margin_m is None:
+            margin_m = max(self.tag_spacing_m, self.tag_size_m * 0.25)
+        w_m, h_m = self.size_m
+        W, H = (w_m + 2 * margin_m) * 1000, (h_m + 2 * margin_m) * 1000
+        parts = [
+            '<?xml version="1.0" encoding="UTF-8"?>',
+            f'<svg xmlns="http://www.w3.org/2000/svg" width="{W:.3f}mm" height="{H:.3f}mm" '
+            f'viewBox="0 0 {W:.3f} {H:.3f}">',
+            f"<!-- rgbt board: {self.family} {self.rows}x{self.cols}, tag {self.tag_size_m * 1000:g} mm, "
+            f"gap {self.tag_spacing_m * 1000:g} mm; black = vinyl -->",
+            f'<rect x="0" y="0" width="{W:.3f}" height="{H:.3f}" fill="none" stroke="#cccccc" stroke-width="0.2"/>',
+        ]
+        for tid in self.tag_ids:
+            r, c = self.tag_grid_position(int(tid))
+            cells = self.tag_cells(int(tid))
+            n = cells.shape[0]
+            cell = self.tag_size_m * 1000 / n
+            x0 = (margin_m + c * self.pitch_m) * 1000
+            y0 = (margin_m + r * self.pitch_m) * 1000
+            d = []
+            for i in range(n):
+                j = 0
+                while j < n:
+                    if cells[i, j]:
+                        k = j
+                        while k < n and cells[i, k]:
+                            k += 1
+                        d.append(f"M{x0 + j * cell:.3f} {y0 + i * cell:.3f}h{(k - j) * cell:.3f}"
+                                 f"v{cell:.3f}h{-(k - j) * cell:.3f}z")
+                        j = k
+                    else:
+                        j += 1
+            parts.append(f'<path id="tag{int(tid)}" d="{"".join(d)}" fill="black"/>')
+        parts.append("</svg>")
+        return "\n".join(parts)
+
+    def write_print_files(self, out_stem: str | Path, dpi: float = 300.0) -> tuple[Path, Path]:
+        """Write ``<stem>.svg`` (mm, for a vinyl cutter) and ``<stem>.png`` at ``dpi``; returns both paths."""
+        stem = Path(out_stem)
+        stem.parent.mkdir(parents=True, exist_ok=True)
+        svg = stem.with_suffix(".svg")
+        svg.write_text(self.to_svg())
+        img, _ = self.render(px_per_m=dpi / 0.0254)
+        png = stem.with_suffix(".png")
+        from PIL import Image
+
+        Image.fromarray(img).save(png, dpi=(dpi, dpi))
+        return svg, png
+
+    # ------------------------------------------------------------------------------------------ io
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["excluded_ids"] = list(self.excluded_ids)
+        d.pop("extra")
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> Board:
+        """Build a board from the DESIGN.md YAML keys, Kalibr's ``aprilgrid.yaml`` or Basalt's JSON."""
+        if not isinstance(d, dict):
+            raise BoardError(f"{source}: expected a mapping of board keys, got {type(d).__name__}")
+        if "tagCols" in d or d.get("target_type") == "aprilgrid":
+            return cls._from_kalibr(d, source)
+        if "target_type" in d:
+            raise BoardError(f"{source}: Kalibr target_type {d['target_type']!r} is not supported yet")
+        btype = d.get("type", "apriltag_grid")
+        if btype not in BOARD_TYPES:
+            raise BoardError(f"{source}: unknown board type {btype!r}; expected one of {', '.join(BOARD_TYPES)}")
+        missing = [k for k in _REQUIRED[btype] if k not in d]
+        if missing:
+            raise BoardError(f"{source}: board YAML is missing required key(s) {', '.join(missing)} "
+                             f"for type {btype!r}")
+        known = {f for f in cls.__dataclass_fields__ if f != "extra"}
+        kwargs = {k: v for k, v in d.items() if k in known}
+        extra = {k: v for k, v in d.items() if k not in known}
+        try:
+            if "excluded_ids" in kwargs:
+                kwargs["excluded_ids"] = tuple(int(i) for i in (kwargs["excluded_ids"] or ()))
+            for k in ("rows", "cols", "border_bits", "first_id"):
+                if k in kwargs:
+                    kwargs[k] = int(kwargs[k])
+            for k in ("tag_size_m", "tag_spacing_m", "square_size_m", "marker_size_m", "spacing_m"):
+                if k in kwargs:
+                    kwargs[k] = float(kwargs[k])
+            return cls(**kwargs, extra=extra)
+        except (TypeError, ValueError) as e:
+            raise BoardError(f"{source}: {e}") from None
+
+    @classmethod
+    def _from_kalibr(cls, d: dict[str, Any], source: str) -> Board:
+        missing = [k for k in ("tagCols", "tagRows", "tagSize", "tagSpacing") if k not in d]
+        if missing:
+            raise BoardError(f"{source}: Kalibr aprilgrid is missing key(s) {', '.join(missing)}")
+        size = float(d["tagSize"])
+        return cls(
+            type="apriltag_grid",
+            family=str(d.get("tagFamily", "tag36h11")).replace("t36h11", "tag36h11").replace("tagtag", "tag"),
+            border_bits=2,
+            rows=int(d["tagRows"]),
+            cols=int(d["tagCols"]),
+            tag_size_m=size,
+            tag_spacing_m=float(d["tagSpacing"]) * size,
+            first_id=0,
+            id_order="bottom_up",
+            name="kalibr-aprilgrid",
+        )
+
+
+def load_board(path: str | Path) -> Board:
+    """Load a board from YAML (rgbt or Kalibr ``aprilgrid.yaml``) or JSON (Basalt ``aprilgrid_6x6.json``).
+
+    Raises:
+        BoardError: naming the file and the missing or wrong key.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise BoardError(f"{p}: cannot read board file ({e.strerror or e})") from None
+    try:
+        d = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
+    except (yaml.YAMLError, json.JSONDecodeError) as e:
+        raise BoardError(f"{p}: not valid {'JSON' if p.suffix.lower() == '.json' else 'YAML'}: {e}") from None
+    board = Board.from_dict(d, source=str(p))
+    if not board.name:
+        object.__setattr__(board, "name", p.stem)
+    return board

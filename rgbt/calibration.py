@@ -1,0 +1,375 @@
+"""The calibration file: camera models, rig extrinsics, homographies; JSON load/save (``rgbt.calibration/1``).
+
+Coordinates: pixels follow OpenCV's convention (centre of the top-left pixel is (0, 0)). ``homography.H``
+maps *undistorted full-resolution RGB pixels* to *undistorted thermal pixels*; both undistorted frames
+keep their camera's own camera matrix. Extrinsics: ``X_thermal = R @ X_rgb + t``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "SCHEMA",
+    "CAMERA_MODELS",
+    "CalibrationError",
+    "CameraModel",
+    "Extrinsics",
+    "Homography",
+    "RigCalibration",
+    "homography_from_extrinsics",
+    "load_calibration",
+    "save_calibration",
+]
+
+SCHEMA = "rgbt.calibration/1"
+CAMERA_MODELS = {"pinhole-radtan": 5, "pinhole-rational": 8, "fisheye": 4}
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+
+
+class CalibrationError(ValueError):
+    """A calibration file is missing, unreadable, of a wrong or future schema, or inconsistent."""
+
+
+def _mat(x: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.shape != shape:
+        raise CalibrationError(f"{name} must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise CalibrationError(f"{name} contains non-finite values")
+    return a
+
+
+@dataclass
+class CameraModel:
+    """One camera: intrinsics, distortion and (optionally) how well they were estimated.
+
+    ``dist_coeffs`` follow OpenCV's order: (k1, k2, p1, p2, k3) for ``pinhole-radtan``,
+    (k1, k2, p1, p2, k3, k4, k5, k6) for ``pinhole-rational`` and (k1, k2, k3, k4) for ``fisheye``.
+    """
+
+    image_size: tuple[int, int]  # (width, height)
+    camera_matrix: np.ndarray  # (3, 3)
+    dist_coeffs: np.ndarray  # (n,)
+    model: str = "pinhole-radtan"
+    rms_px: float | None = None
+    views_used: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.image_size = (int(self.image_size[0]), int(self.image_size[1]))
+        self.camera_matrix = _mat(self.camera_matrix, (3, 3), "camera_matrix")
+        if self.model not in CAMERA_MODELS:
+            raise CalibrationError(f"unknown camera model {self.model!r}; expected one of {', '.join(CAMERA_MODELS)}")
+        d = np.asarray(self.dist_coeffs, dtype=np.float64).reshape(-1)
+        n = CAMERA_MODELS[self.model]
+        if self.model != "fisheye" and d.size in (4, 5, 8, 12, 14) and d.size != n:
+            d = np.concatenate([d, np.zeros(max(0, n - d.size))])[: max(n, d.size)]
+        if d.size < n:
+            raise CalibrationError(f"{self.model} needs {n} distortion coefficients, got {d.size}")
+        self.dist_coeffs = d
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 - the usual name
+        return self.camera_matrix
+
+    @property
+    def width(self) -> int:
+        return self.image_size[0]
+
+    @property
+    def height(self) -> int:
+        return self.image_size[1]
+
+    # --- geometry (numpy/OpenCV; the per-sample torch path lives in warp.py) ---------------------
+    def project(self, points_cam: np.ndarray) -> np.ndarray:
+        """Project 3D points in the camera frame to distorted pixels: (N, 3) -> (N, 2)."""
+        X = np.asarray(points_cam, dtype=np.float64).reshape(-1, 1, 3)
+        z = np.zeros(3)
+        if self.model == "fisheye":
+            uv, _ = cv2.fisheye.projectPoints(X, z, z, self.K, self.dist_coeffs)
+        else:
+            uv, _ = cv2.projectPoints(X, z, z, self.K, self.dist_coeffs)
+        return uv.reshape(-1, 2)
+
+    def undistort_points(self, uv: np.ndarray, to_normalized: bool = False) -> np.ndarray:
+        """Distorted pixels (N, 2) -> undistorted pixels with the same camera matrix (or normalized)."""
+        p = np.asarray(uv, dtype=np.float64).reshape(-1, 1, 2)
+        if p.shape[0] == 0:
+            return np.zeros((0, 2))
+        P = None if to_normalized else self.K
+        if self.model == "fisheye":
+            out = cv2.fisheye.undistortPoints(p, self.K, self.dist_coeffs, R=None, P=P,
+                                              criteria=_UNDISTORT_CRITERIA)
+        else:
+            # OpenCV runs 5 fixed iterations by default: far too few for strong thermal distortion.
+            out = cv2.undistortPoints(p, self.K, self.dist_coeffs, R=None, P=P, criteria=_UNDISTORT_CRITERIA)
+        return out.reshape(-1, 2)
+
+    def distort_points(self, uv_undist: np.ndarray) -> np.ndarray:
+        """Undistorted pixels (N, 2) (same camera matrix) -> distorted pixels (N, 2)."""
+        p = np.asarray(uv_undist, dtype=np.float64).reshape(-1, 2)
+        xy = (p - self.K[:2, 2]) @ np.linalg.inv(self.K[:2, :2]).T
+        return self.project(np.concatenate([xy, np.ones((len(xy), 1))], axis=1))
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "image_size": list(self.image_size),
+            "model": self.model,
+            "camera_matrix": self.camera_matrix.tolist(),
+            "dist_coeffs": self.dist_coeffs.tolist(),
+            "rms_px": self.rms_px,
+            "views_used": self.views_used,
+        }
+        d.update(_jsonable(self.extra))
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], name: str = "camera") -> CameraModel:
+        if not isinstance(d, dict):
+            raise CalibrationError(f"{name}: expected an object")
+        missing = [k for k in ("image_size", "camera_matrix", "dist_coeffs") if k not in d]
+        if missing:
+            raise CalibrationError(f"{name}: missing {', '.join(missing)}")
+        known = ("image_size", "camera_matrix", "dist_coeffs", "model", "rms_px", "views_used")
+        try:
+            size = d["image_size"]
+            if len(size) != 2:
+                raise CalibrationError("image_size must be [width, height]")
+            return cls(
+                image_size=(int(size[0]), int(size[1])),
+                camera_matrix=d["camera_matrix"],
+                dist_coeffs=d["dist_coeffs"],
+                model=d.get("model", "pinhole-radtan"),
+                rms_px=d.get("rms_px"),
+                views_used=d.get("views_used"),
+                extra={k: v for k, v in d.items() if k not in known},
+            )
+        except CalibrationError as e:
+            raise CalibrationError(f"{name}: {e}") from None
+        except (TypeError, ValueError) as e:
+            raise CalibrationError(f"{name}: {e}") from None
+
+
+@dataclass
+class Extrinsics:
+    """Rig pose: ``X_thermal = R @ X_rgb + t_m`` (metres)."""
+
+    R: np.ndarray  # (3, 3)
+    t_m: np.ndarray  # (3,)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.R = _mat(self.R, (3, 3), "extrinsics.R")
+        self.t_m = _mat(np.asarray(self.t_m, dtype=np.float64).reshape(-1), (3,), "extrinsics.t_m")
+        if abs(np.linalg.det(self.R) - 1) > 1e-3 or not np.allclose(self.R @ self.R.T, np.eye(3), atol=1e-3):
+            raise CalibrationError("extrinsics.R is not a rotation matrix")
+
+    @property
+    def baseline_m(self) -> float:
+        return float(np.linalg.norm(self.t_m))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"R": self.R.tolist(), "t_m": self.t_m.tolist(), **_jsonable(self.extra)}
+
+
+@dataclass
+class Homography:
+    """RGB (undistorted, full resolution) -> thermal (undistorted) pixels for a plane at ``distance_m``."""
+
+    H: np.ndarray  # (3, 3)
+    distance_m: float | None = None  # None = infinity
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.H = _mat(self.H, (3, 3), "homography.H")
+        if abs(np.linalg.det(self.H)) < 1e-300:
+            raise CalibrationError("homography.H is singular")
+        self.H = self.H / self.H[2, 2] if abs(self.H[2, 2]) > 1e-12 else self.H
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"H": self.H.tolist(), "distance_m": self.distance_m, **_jsonable(self.extra)}
+
+
+def homography_from_extrinsics(
+    K_rgb: np.ndarray, K_thermal: np.ndarray, R: np.ndarray, t: np.ndarray, distance_m: float | None
+) -> np.ndarray:
+    """``H(d) = K_t (R + t nᵀ / d) K_rgb⁻¹`` for a fronto-parallel plane ``n·X_rgb = d`` (n = (0, 0, 1)).
+
+    ``distance_m=None`` (or inf) gives the plane at infinity, ``K_t R K_rgb⁻¹``. Returns (3, 3), H[2,2] = 1.
+    """
+    M = np.asarray(R, dtype=np.float64).copy()
+    if distance_m is not None and math.isfinite(distance_m):
+        if distance_m <= 0:
+            raise ValueError(f"distance_m must be positive, got {distance_m}")
+        M = M + np.outer(np.asarray(t, dtype=np.float64).reshape(3), [0.0, 0.0, 1.0]) / distance_m
+    H = np.asarray(K_thermal) @ M @ np.linalg.inv(np.asarray(K_rgb))
+    return H / H[2, 2]
+
+
+@dataclass
+class RigCalibration:
+    """Everything ``rgbt calibrate`` produces; what ``RGBTWarp`` and ``RGBTDataset`` consume."""
+
+    rgb: CameraModel
+    thermal: CameraModel
+    extrinsics: Extrinsics | None = None
+    homography: Homography | None = None
+    homography_paper: Homography | None = None
+    errors: dict[str, Any] = field(default_factory=dict)
+    board: dict[str, Any] | None = None
+    versions: dict[str, Any] = field(default_factory=dict)
+    inputs_hash: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+    source: str | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.extrinsics is None and self.homography is None:
+            raise CalibrationError("a calibration needs extrinsics or homography.H (found neither)")
+
+    def homography_for(self, distance_m: float | None = None, *, use_default: bool = True) -> np.ndarray:
+        """RGB→thermal homography (3, 3) for a plane at ``distance_m`` (None = the file's default).
+
+        With extrinsics the homography is built for the requested distance; without them only the
+        stored ``homography.H`` exists and asking for another distance raises.
+        """
+        if distance_m is None and use_default and self.homography is not None:
+            return self.homography.H.copy()
+        if self.extrinsics is not None:
+            return homography_from_extrinsics(self.rgb.K, self.thermal.K, self.extrinsics.R,
+                                              self.extrinsics.t_m, distance_m)
+        assert self.homography is not None
+        if distance_m is not None and distance_m != self.homography.distance_m:
+            raise CalibrationError(
+                f"{self.source or 'calibration'} has no extrinsics, so a homography for {distance_m} m "
+                f"cannot be built (it only holds one for {self.homography.distance_m or 'infinity'} m)")
+        return self.homography.H.copy()
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"schema": SCHEMA, "rgb": self.rgb.to_dict(), "thermal": self.thermal.to_dict()}
+        if self.extrinsics is not None:
+            d["extrinsics"] = self.extrinsics.to_dict()
+        if self.homography is not None:
+            d["homography"] = self.homography.to_dict()
+        if self.homography_paper is not None:
+            d["homography_paper"] = self.homography_paper.to_dict()
+        d["errors"] = _jsonable(self.errors)
+        if self.board is not None:
+            d["board"] = _jsonable(self.board)
+        d["versions"] = _jsonable(self.versions)
+        d["inputs_hash"] = self.inputs_hash
+        d.update(_jsonable(self.extra))
+        return d
+
+    def geometry_hash(self) -> str:
+        """Short hash of what the warp depends on (cameras, extrinsics, homography): names a cache."""
+        g = {k: self.to_dict().get(k) for k in ("extrinsics", "homography")}
+        g["rgb"] = {k: self.rgb.to_dict()[k] for k in ("image_size", "model", "camera_matrix", "dist_coeffs")}
+        g["thermal"] = {k: self.thermal.to_dict()[k] for k in ("image_size", "model", "camera_matrix", "dist_coeffs")}
+        return hashlib.sha256(json.dumps(g, sort_keys=True).encode()).hexdigest()[:16]
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> RigCalibration:
+        if not isinstance(d, dict):
+            raise CalibrationError(f"{source}: expected a JSON object")
+        schema = d.get("schema")
+        if schema is None:
+            raise CalibrationError(f"{source}: no 'schema' key; expected \"{SCHEMA}\"")
+        if schema != SCHEMA:
+            if isinstance(schema, str) and schema.startswith("rgbt.calibration/"):
+                raise CalibrationError(
+                    f"{source}: calibration schema {schema!r} is not supported by this rgbt "
+                    f"(it reads {SCHEMA!r}); upgrade rgbt or re-run 'rgbt calibrate'")
+            raise CalibrationError(f"{source}: not an rgbt calibration file (schema {schema!r}, expected {SCHEMA!r})")
+        try:
+            for cam in ("rgb", "thermal"):
+                if cam not in d:
+                    raise CalibrationError(f"missing the {cam!r} camera")
+            rgb = CameraModel.from_dict(d["rgb"], "rgb")
+            thermal = CameraModel.from_dict(d["thermal"], "thermal")
+            ext = None
+            if d.get("extrinsics") is not None:
+                e = d["extrinsics"]
+                ext = Extrinsics(R=e["R"], t_m=e["t_m"], extra={k: v for k, v in e.items() if k not in ("R", "t_m")})
+            hom = _homography(d.get("homography"), "homography")
+            paper = _homography(d.get("homography_paper"), "homography_paper")
+            known = {"schema", "rgb", "thermal", "extrinsics", "homography", "homography_paper", "errors",
+                     "board", "versions", "inputs_hash"}
+            return cls(rgb=rgb, thermal=thermal, extrinsics=ext, homography=hom, homography_paper=paper,
+                       errors=d.get("errors") or {}, board=d.get("board"), versions=d.get("versions") or {},
+                       inputs_hash=d.get("inputs_hash"),
+                       extra={k: v for k, v in d.items() if k not in known}, source=source)
+        except CalibrationError as e:
+            raise CalibrationError(f"{source}: {e}") from None
+        except (KeyError, TypeError, ValueError) as e:
+            raise CalibrationError(f"{source}: malformed calibration ({type(e).__name__}: {e})") from None
+
+
+def _homography(d: Any, name: str) -> Homography | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict) or "H" not in d:
+        raise CalibrationError(f"{name} must be an object with key 'H'")
+    return Homography(H=d["H"], distance_m=d.get("distance_m"),
+                      extra={k: v for k, v in d.items() if k not in ("H", "distance_m")})
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def load_calibration(path: str | Path | RigCalibration) -> RigCalibration:
+    """Read a ``rgbt.calibration/1`` JSON file (a ``RigCalibration`` passes through).
+
+    Raises:
+        CalibrationError: naming the file, for a missing/unreadable file, bad JSON, a wrong or future
+            schema, or missing keys.
+    """
+    if isinstance(path, RigCalibration):
+        return path
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise CalibrationError(f"{p}: cannot read calibration file ({e.strerror or e})") from None
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise CalibrationError(f"{p}: not valid JSON ({e})") from None
+    return RigCalibration.from_dict(d, source=str(p))
+
+
+def save_calibration(calib: RigCalibration, path: str | Path) -> Path:
+    """Write the calibration as JSON atomically (an existing file is replaced only on success)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(calib.to_dict(), indent=2)
+    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text + "\n")
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return p
