@@ -150,6 +150,23 @@ class Board:
             out[i, :, 1] = unit[:, 1] + r * self.pitch_m
         return out
 
+    # Keypoints: one integer key per detectable point, so detections in different images (and
+    # different cameras) can be intersected and matched to 3D points without caring about board type.
+    # apriltag_grid: key = 5 * tag_id + k, k = 0..3 corners TL, TR, BR, BL, k = 4 centre.
+    # chessboard / circles / charuco: key = index of the corner or circle (see rgbt.patterns).
+    def keypoint_positions(self, keys: np.ndarray | list[int]) -> np.ndarray:
+        """3D board points (M, 3) for keypoint keys (M,)."""
+        keys = np.asarray(keys, dtype=np.int64).reshape(-1)
+        if self.type == "apriltag_grid":
+            ids, k = np.divmod(keys, 5)
+            if len(keys) == 0:
+                return np.zeros((0, 3))
+            uniq, inv = np.unique(ids, return_inverse=True)
+            return self.tag_points(uniq)[inv, k]
+        from rgbt.patterns import pattern_keypoint_positions
+
+        return pattern_keypoint_positions(self, keys)
+
     @property
     def outline_m(self) -> np.ndarray:
         """Corners of the pattern's bounding rectangle in the board frame, shape (4, 3)."""
