@@ -1,0 +1,408 @@
+"""A synthetic RGB + thermal rig with exact ground truth: the demo data and the tests' reference.
+
+Two distorted pinhole cameras with a known relative pose (``X_thermal = R @ X_rgb + t``) look at an
+AprilTag board 1–3 m away at varied tilts and positions (reaching the corners of both frames), and at
+far-field facades 20–50 m away carrying large tags. Images are rendered by ray casting every pixel
+through the exact inverse of the lens model onto the board plane, so the true pixel of every tag
+corner is known to numerical precision (OpenCV's pixel convention).
+
+The thermal camera is made hard on purpose: strong barrel distortion, optical blur, noise, a
+non-uniform background, uneven board temperature and the inverted polarity of vinyl tags on a metal
+plate (high-emissivity vinyl reads warm/bright, the metal reflects the cold sky and reads dark).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from rgbt.board import Board
+from rgbt.calibration import CameraModel, Extrinsics, Homography, RigCalibration, homography_from_extrinsics
+
+__all__ = [
+    "SyntheticRig",
+    "SyntheticView",
+    "make_rig",
+    "generate_dataset",
+    "load_ground_truth",
+    "rotation_matrix",
+]
+
+GROUND_TRUTH_SCHEMA = "rgbt.synthetic-truth/1"
+
+
+def rotation_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
+    """Rotation Rz @ Ry @ Rx from angles in radians, (3, 3)."""
+    cx, sx, cy, sy, cz, sz = math.cos(rx), math.sin(rx), math.cos(ry), math.sin(ry), math.cos(rz), math.sin(rz)
+    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+@dataclass
+class SyntheticView:
+    """One rendered RGB + thermal pair with the true pixels of every fully visible tag.
+
+    ``rgb_points`` / ``thermal_points``: (N, 5, 2) distorted pixels of TL, TR, BR, BL, centre of the
+    tags in ``ids`` (tags fully inside the image in *both* cameras are listed in ``ids``; each camera's
+    own visible set is in ``rgb_ids`` / ``thermal_ids`` with points in ``rgb_all`` / ``thermal_all``).
+    """
+
+    rgb: np.ndarray  # (H, W, 3) uint8
+    thermal: np.ndarray  # (h, w) uint8
+    ids: np.ndarray
+    rgb_points: np.ndarray
+    thermal_points: np.ndarray
+    distance_m: float
+    pose: tuple[np.ndarray, np.ndarray]  # board -> RGB frame
+    kind: str = "board"
+    board: Board | None = None
+    rgb_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    thermal_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    rgb_all: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 2)))
+    thermal_all: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 2)))
+
+
+DEFAULT_BOARD = Board(rows=6, cols=8, tag_size_m=0.09, tag_spacing_m=0.027, name="synthetic-board")
+
+
+def facade_board(tag_size_m: float = 1.2) -> Board:
+    """The large tag grid painted on synthetic facades (ids 100.., so they never mix with the board's)."""
+    return Board(rows=5, cols=8, tag_size_m=tag_size_m, tag_spacing_m=tag_size_m / 3, first_id=100,
+                 name="synthetic-facade")
+
+
+class SyntheticRig:
+    """Exact cameras and rig pose, plus renderers for board and facade views."""
+
+    def __init__(self, rgb: CameraModel, thermal: CameraModel, R: np.ndarray, t: np.ndarray,
+                 board: Board = DEFAULT_BOARD, seed: int = 0) -> None:
+        self.rgb, self.thermal = rgb, thermal
+        self.R, self.t = np.asarray(R, float), np.asarray(t, float).reshape(3)
+        self.board = board
+        self.seed = seed
+        self._rays: dict[str, np.ndarray] = {}
+        self._textures: dict[tuple[int, int], tuple[np.ndarray, float]] = {}
+
+    # -------------------------------------------------------------------------------- truth
+    def calibration(self, distance_m: float | None = None) -> RigCalibration:
+        """The exact calibration (what a perfect ``rgbt calibrate`` would write)."""
+        H = homography_from_extrinsics(self.rgb.K, self.thermal.K, self.R, self.t, distance_m)
+        return RigCalibration(
+            rgb=self.rgb, thermal=self.thermal, extrinsics=Extrinsics(self.R, self.t),
+            homography=Homography(H, distance_m), board=self.board.to_dict(),
+            versions={"source": "rgbt.synthetic ground truth"},
+        )
+
+    def camera(self, name: str) -> CameraModel:
+        return self.rgb if name == "rgb" else self.thermal
+
+    def to_camera(self, name: str, R_b: np.ndarray, t_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Board→camera pose for ``name`` from a board→RGB pose."""
+        if name == "rgb":
+            return R_b, t_b
+        return self.R @ R_b, self.R @ t_b + self.t
+
+    # -------------------------------------------------------------------------------- poses
+    def board_poses(self, n: int, seed: int = 0, distance_range: tuple[float, float] = (1.2, 2.6),
+                    max_tilt_deg: float = 45.0) -> list[tuple[np.ndarray, np.ndarray]]:
+        """``n`` board→RGB poses whose board centres are spread over the thermal frame (corners too)."""
+        rng = np.random.default_rng(seed)
+        w, h = self.thermal.image_size
+        # Stratify the aim point over a 3x3 grid of the thermal frame so every corner gets views.
+        cells = [(i, j) for i in range(3) for j in range(3)]
+        order = rng.permutation(len(cells))
+        centre_board = np.array([*np.asarray(self.board.size_m) / 2, 0.0])
+        poses = []
+        for k in range(n):
+            ci, cj = cells[order[k % 9]] if k >= 3 else (1, 1) if k == 0 else cells[order[k % 9]]
+            u = (cj + rng.uniform(0.1, 0.9)) / 3 * w
+            v = (ci + rng.uniform(0.1, 0.9)) / 3 * h
+            d = rng.uniform(*distance_range)
+            ray_t = self.thermal.undistort_points(np.array([[u, v]]), to_normalized=True)[0]
+            X_t = np.array([ray_t[0], ray_t[1], 1.0]) * d
+            C = self.R.T @ (X_t - self.t)  # aim point in the RGB frame
+            tilt = math.radians(max_tilt_deg) * math.sqrt(rng.uniform(0, 1))
+            phi = rng.uniform(0, 2 * math.pi)
+            R_b = rotation_matrix(tilt * math.sin(phi), tilt * math.cos(phi), math.radians(rng.uniform(-25, 25)))
+            poses.append((R_b, C - R_b @ centre_board))
+        return poses
+
+    # -------------------------------------------------------------------------------- rendering
+    def _camera_rays(self, name: str) -> np.ndarray:
+        """Normalized undistorted ray (x, y) of every pixel centre, (H, W, 2) float64, cached."""
+        if name not in self._rays:
+            cam = self.camera(name)
+            w, h = cam.image_size
+            uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+            pts = np.stack([uu.ravel(), vv.ravel()], axis=1)
+            self._rays[name] = cam.undistort_points(pts, to_normalized=True).reshape(h, w, 2)
+        return self._rays[name]
+
+    def _texture(self, board: Board, px_per_m: float) -> tuple[np.ndarray, float, float]:
+        # Reuse textures within a factor of sqrt(2) of the wanted resolution.
+        level = int(round(2 * math.log2(px_per_m)))
+        key = (id(board), level)
+        ppm = 2 ** (level / 2)
+        if key not in self._textures:
+            tex, margin = board.render(ppm)
+            # Pre-filter so bilinear sampling at up to ~1.5 texels per pixel does not alias.
+            tex = cv2.GaussianBlur(tex.astype(np.float32) / 255.0, (0, 0), 0.6)
+            self._textures[key] = (tex, margin)
+        tex, margin = self._textures[key]
+        return tex, margin, ppm
+
+    def _board_coords(self, name: str, R_c: np.ndarray, t_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Board-plane coordinates (metres) seen by every pixel and ray depth; (H, W) each."""
+        rays = self._camera_rays(name)
+        x, y = rays[..., 0], rays[..., 1]
+        r3 = R_c[:, 2]
+        denom = r3[0] * x + r3[1] * y + r3[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (r3 @ t_c) / denom
+        # q = R_c^T (s d - t_c)
+        qx = R_c[0, 0] * (s * x) + R_c[1, 0] * (s * y) + R_c[2, 0] * s - R_c[:, 0] @ t_c
+        qy = R_c[0, 1] * (s * x) + R_c[1, 1] * (s * y) + R_c[2, 1] * s - R_c[:, 1] @ t_c
+        return qx, qy, s
+
+    def _albedo(self, board: Board, name: str, R_c: np.ndarray, t_c: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Board albedo (1 = plate, 0 = tag ink) per pixel, the plate mask, and board coordinates."""
+        cam = self.camera(name)
+        qx, qy, s = self._board_coords(name, R_c, t_c)
+        centre = np.array([*np.asarray(board.size_m) / 2, 0.0])
+        depth = float(np.linalg.norm(R_c @ centre + t_c))
+        footprint = depth / cam.K[0, 0]  # metres per pixel at the board centre, roughly
+        tex, margin, ppm = self._texture(board, 1.5 / footprint)
+        mx = ((qx + margin) * ppm - 0.5).astype(np.float32)
+        my = ((qy + margin) * ppm - 0.5).astype(np.float32)
+        w_m, h_m = board.size_m
+        inside = (s > 0) & (qx > -margin) & (qx < w_m + margin) & (qy > -margin) & (qy < h_m + margin)
+        alb = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
+        return alb, inside, qx, qy
+
+    def _true_points(self, board: Board, name: str, R_c: np.ndarray, t_c: np.ndarray,
+                     border_px: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+        """Ids of tags fully inside the image (and facing the camera) and their true pixels (N, 5, 2)."""
+        cam = self.camera(name)
+        ids = board.tag_ids
+        P = board.tag_points(ids)  # (N, 5, 3)
+        Xc = P.reshape(-1, 3) @ R_c.T + t_c
+        uv = cam.project(Xc).reshape(-1, 5, 2)
+        z = Xc[:, 2].reshape(-1, 5)
+        w, h = cam.image_size
+        # Points must also be inside the lens model's valid field (undistort(distort(x)) == x).
+        xy = (Xc[:, :2] / Xc[:, 2:3])
+        back = cam.undistort_points(uv.reshape(-1, 2), to_normalized=True)
+        ok_model = (np.linalg.norm(back - xy, axis=1) < 1e-6).reshape(-1, 5).all(axis=1)
+        inside = ((uv[..., 0] >= border_px) & (uv[..., 0] <= w - 1 - border_px)
+                  & (uv[..., 1] >= border_px) & (uv[..., 1] <= h - 1 - border_px)).all(axis=1)
+        normal_cam = R_c[:, 2]
+        facing = (Xc.reshape(-1, 5, 3)[:, 4] @ normal_cam) > 0
+        keep = inside & (z > 0).all(axis=1) & ok_model & facing
+        return ids[keep], uv[keep]
+
+    def _render_pair(self, board: Board, R_b: np.ndarray, t_b: np.ndarray, rng: np.random.Generator,
+                     kind: str) -> SyntheticView:
+        R_t, t_t = self.to_camera("thermal", R_b, t_b)
+        rgb = self._shade_rgb(board, R_b, t_b, rng, kind)
+        th = self._shade_thermal(board, R_t, t_t, rng, kind)
+        ids_r, pts_r = self._true_points(board, "rgb", R_b, t_b)
+        ids_t, pts_t = self._true_points(board, "thermal", R_t, t_t)
+        common, ir, it = np.intersect1d(ids_r, ids_t, return_indices=True)
+        centre = np.array([*np.asarray(board.size_m) / 2, 0.0])
+        return SyntheticView(
+            rgb=rgb, thermal=th, ids=common, rgb_points=pts_r[ir], thermal_points=pts_t[it],
+            distance_m=float((R_b @ centre + t_b)[2]), pose=(R_b, t_b), kind=kind, board=board,
+            rgb_ids=ids_r, thermal_ids=ids_t, rgb_all=pts_r, thermal_all=pts_t,
+        )
+
+    def render_board_view(self, pose: tuple[np.ndarray, np.ndarray], rng: np.random.Generator | int = 0) -> SyntheticView:
+        """Render the calibration board at ``pose`` (board→RGB frame) in both cameras."""
+        rng = np.random.default_rng(rng) if isinstance(rng, int) else rng
+        return self._render_pair(self.board, pose[0], pose[1], rng, "board")
+
+    def facade_pose(self, distance_m: float, rng: np.random.Generator, board: Board) -> tuple[np.ndarray, np.ndarray]:
+        """A facade plane ``z = distance_m`` facing the rig (normal = RGB optical axis), grid shifted at random."""
+        w_m, h_m = board.size_m
+        half_w = distance_m * self.thermal.image_size[0] / (2 * self.thermal.K[0, 0])
+        half_h = distance_m * self.thermal.image_size[1] / (2 * self.thermal.K[1, 1])
+        cx = rng.uniform(-max(half_w - w_m / 2, 0) * 0.8, max(half_w - w_m / 2, 0) * 0.8 + 1e-9)
+        cy = rng.uniform(-max(half_h - h_m / 2, 0) * 0.8, max(half_h - h_m / 2, 0) * 0.8 + 1e-9)
+        R_b = np.eye(3)
+        return R_b, np.array([cx - w_m / 2, cy - h_m / 2, distance_m])
+
+    def render_facade_view(self, distance_m: float, rng: np.random.Generator | int = 0,
+                           board: Board | None = None) -> SyntheticView:
+        """A facade ``distance_m`` away with a large tag grid (``facade_board``) on a brick wall."""
+        rng = np.random.default_rng(rng) if isinstance(rng, int) else rng
+        board = board or facade_board(tag_size_m=round(distance_m * 0.045, 2))
+        R_b, t_b = self.facade_pose(distance_m, rng, board)
+        return self._render_pair(board, R_b, t_b, rng, "facade")
+
+    # -------------------------------------------------------------------------------- shading
+    def _shade_rgb(self, board: Board, R_c, t_c, rng, kind) -> np.ndarray:
+        alb, inside, qx, qy = self._albedo(board, "rgb", R_c, t_c)
+        h, w = alb.shape
+        if kind == "facade":
+            bg = _bricks(qx, qy, scale=1.5)[..., None] * np.array([0.55, 0.32, 0.25]) + 0.15
+        else:
+            bg = _smooth_noise((h, w), rng, 6, 0.25)[..., None] * np.array([0.8, 0.75, 0.7]) + 0.35
+        plate = np.array([0.80, 0.81, 0.83])
+        ink = np.array([0.08, 0.08, 0.09])
+        light = 0.85 + 0.3 * _smooth_noise((h, w), rng, 2, 1.0)[..., None]
+        board_col = ink + (plate - ink) * alb[..., None]
+        img = np.where(inside[..., None], board_col, bg) * light
+        img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.6)
+        img = img * 255 + rng.normal(0, 2.0, img.shape)
+        return np.clip(img, 0, 255).astype(np.uint8)
+
+    def _shade_thermal(self, board: Board, R_c, t_c, rng, kind) -> np.ndarray:
+        alb, inside, qx, qy = self._albedo(board, "thermal", R_c, t_c)
+        h, w = alb.shape
+        w_m, h_m = board.size_m
+        # Uneven board temperature: a smooth bump over the plate (board coordinates).
+        bump = np.exp(-(((qx - rng.uniform(0, w_m)) / w_m) ** 2 + ((qy - rng.uniform(0, h_m)) / h_m) ** 2) * 2.0)
+        vinyl = 0.72 + 0.12 * bump  # high emissivity: warm, bright
+        metal = 0.22 + 0.10 * bump  # low emissivity, reflects the cold sky: dark
+        if kind == "facade":
+            bg = 0.45 + 0.15 * _bricks(qx, qy, scale=1.5)
+        else:
+            bg = 0.50 + 0.12 * _smooth_noise((h, w), rng, 4, 1.0)
+        temp = np.where(inside, metal + (vinyl - metal) * (1.0 - alb), bg)
+        yy, xx = np.mgrid[0:h, 0:w]
+        r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
+        temp = temp * (1.0 - 0.12 * r2) + 0.05 * (xx / w)  # vignetting and a sensor gradient
+        temp = cv2.GaussianBlur(temp.astype(np.float32), (0, 0), 1.0)
+        img = temp * 255 + rng.normal(0, 2.5, temp.shape)
+        return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _smooth_noise(shape: tuple[int, int], rng: np.random.Generator, cells: int, amp: float) -> np.ndarray:
+    """Low-frequency noise in [-amp, amp] (bicubic upsampling of a coarse random grid)."""
+    h, w = shape
+    coarse = rng.uniform(-1, 1, (cells + 1, cells + 1)).astype(np.float32)
+    return cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC) * amp
+
+
+def _bricks(qx: np.ndarray, qy: np.ndarray, scale: float) -> np.ndarray:
+    """A cladding-panel wall in [0, 1] from plane coordinates (metres): smooth panels, soft joints."""
+    bh = scale * 0.5
+    row = np.floor(qy / bh)
+    u = qx / scale + 0.5 * (row % 2)
+    fu, fv = u - np.floor(u), qy / bh - row
+    # Soft joints (no sub-pixel lines that would alias at 20-50 m).
+    joint = np.exp(-(np.minimum(fu, 1 - fu) / 0.04) ** 2) + np.exp(-(np.minimum(fv, 1 - fv) / 0.06) ** 2)
+    shade = 0.7 + 0.3 * np.sin(np.floor(u) * 12.9898 + row * 78.233) ** 2
+    return np.clip(shade - 0.5 * joint, 0.0, 1.0)
+
+
+def make_rig(seed: int = 0, rgb_size: tuple[int, int] = (2400, 1800), thermal_size: tuple[int, int] = (640, 512),
+             baseline_m: float | None = None, board: Board | None = None) -> SyntheticRig:
+    """A random but realistic rig: wide RGB camera with mild distortion, narrower thermal with strong barrel.
+
+    The baseline (2–3 cm by default, mostly along x) and a rotation of up to ~1° per axis are random.
+    """
+    rng = np.random.default_rng(seed)
+    W, H = rgb_size
+    f_rgb = W * rng.uniform(0.78, 0.9)
+    K_rgb = np.array([[f_rgb, 0, (W - 1) / 2 + rng.uniform(-0.01, 0.01) * W],
+                      [0, f_rgb * rng.uniform(0.998, 1.002), (H - 1) / 2 + rng.uniform(-0.01, 0.01) * H],
+                      [0, 0, 1]])
+    d_rgb = [rng.uniform(-0.12, -0.05), rng.uniform(0.02, 0.08), rng.uniform(-5e-4, 5e-4),
+             rng.uniform(-5e-4, 5e-4), rng.uniform(-0.02, 0.0)]
+    w, h = thermal_size
+    f_t = w * rng.uniform(1.05, 1.2)
+    K_t = np.array([[f_t, 0, (w - 1) / 2 + rng.uniform(-0.015, 0.015) * w],
+                    [0, f_t * rng.uniform(0.997, 1.003), (h - 1) / 2 + rng.uniform(-0.015, 0.015) * h],
+                    [0, 0, 1]])
+    d_t = [rng.uniform(-0.38, -0.30), rng.uniform(0.10, 0.18), rng.uniform(-1e-3, 1e-3),
+           rng.uniform(-1e-3, 1e-3), rng.uniform(-0.03, 0.0)]
+    b = baseline_m if baseline_m is not None else rng.uniform(0.02, 0.03)
+    direction = np.array([rng.choice([-1.0, 1.0]), rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1)])
+    t = direction / np.linalg.norm(direction) * b
+    R = rotation_matrix(*np.radians(rng.uniform(-1.0, 1.0, 3)))
+    return SyntheticRig(CameraModel(rgb_size, K_rgb, d_rgb), CameraModel(thermal_size, K_t, d_t), R, t,
+                        board=board or DEFAULT_BOARD, seed=seed)
+
+
+def _view_record(view: SyntheticView, rgb_rel: str, th_rel: str) -> dict[str, Any]:
+    return {
+        "kind": view.kind, "rgb": rgb_rel, "thermal": th_rel, "distance_m": view.distance_m,
+        "board_to_rgb": {"R": view.pose[0].tolist(), "t_m": view.pose[1].tolist()},
+        "ids": view.ids.tolist(), "rgb_points": view.rgb_points.tolist(), "thermal_points": view.thermal_points.tolist(),
+        "rgb_ids": view.rgb_ids.tolist(), "rgb_all": view.rgb_all.tolist(),
+        "thermal_ids": view.thermal_ids.tolist(), "thermal_all": view.thermal_all.tolist(),
+    }
+
+
+def generate_dataset(out_dir: str | Path, n_board: int = 24, n_facade: int = 6, seed: int = 0,
+                     facade_range: tuple[float, float] = (20.0, 40.0), jpeg_quality: int = 95,
+                     progress: bool = True, **rig_kwargs: Any) -> Path:
+    """Render a synthetic flight into ``out_dir`` and write its ground truth.
+
+    Layout::
+
+        out_dir/board.yaml, facade_board.yaml
+        out_dir/board/rgb/view_000.jpg   out_dir/board/thermal/view_000.png
+        out_dir/facade/rgb/scene_000.jpg out_dir/facade/thermal/scene_000.png
+        out_dir/ground_truth.json        (cameras, extrinsics, per image ids and true pixels)
+    """
+    import yaml
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    rig = make_rig(seed=seed, **rig_kwargs)
+    rng = np.random.default_rng(seed + 1000)
+    for sub in ("board/rgb", "board/thermal", "facade/rgb", "facade/thermal"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    (out / "board.yaml").write_text(yaml.safe_dump(rig.board.to_dict(), sort_keys=False))
+    fboard = facade_board()
+    records = []
+    jobs = [("board", i) for i in range(n_board)] + [("facade", i) for i in range(n_facade)]
+    poses = rig.board_poses(n_board, seed=seed + 1)
+    distances = np.linspace(*facade_range, max(n_facade, 1))
+    for kind, i in tqdm(jobs, desc="rendering synthetic flight", disable=not progress, unit="pair"):
+        if kind == "board":
+            view = rig.render_board_view(poses[i], rng)
+            stem = f"board/%s/view_{i:03d}"
+        else:
+            d = float(distances[i])
+            view = rig.render_facade_view(d, rng, board=fboard)
+            stem = f"facade/%s/scene_{i:03d}"
+        rgb_rel, th_rel = stem % "rgb" + ".jpg", stem % "thermal" + ".png"
+        cv2.imwrite(str(out / rgb_rel), cv2.cvtColor(view.rgb, cv2.COLOR_RGB2BGR),
+                    [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+        cv2.imwrite(str(out / th_rel), view.thermal)
+        records.append(_view_record(view, rgb_rel, th_rel))
+    (out / "facade_board.yaml").write_text(yaml.safe_dump(fboard.to_dict(), sort_keys=False))
+    truth = {
+        "schema": GROUND_TRUTH_SCHEMA, "seed": seed,
+        "calibration": rig.calibration().to_dict(),
+        "board": rig.board.to_dict(), "facade_board": fboard.to_dict(),
+        "images": records,
+    }
+    (out / "ground_truth.json").write_text(json.dumps(truth))
+    return out
+
+
+def load_ground_truth(path: str | Path) -> dict[str, Any]:
+    """Read ``ground_truth.json`` (or the folder holding it); arrays come back as numpy arrays."""
+    p = Path(path)
+    p = p / "ground_truth.json" if p.is_dir() else p
+    d = json.loads(p.read_text())
+    if d.get("schema") != GROUND_TRUTH_SCHEMA:
+        raise ValueError(f"{p}: not an rgbt synthetic ground-truth file")
+    for rec in d["images"]:
+        for k in ("ids", "rgb_ids", "thermal_ids"):
+            rec[k] = np.asarray(rec[k], dtype=int)
+        for k in ("rgb_points", "thermal_points", "rgb_all", "thermal_all"):
+            rec[k] = np.asarray(rec[k], dtype=float).reshape(-1, 5, 2)
+    d["rig"] = RigCalibration.from_dict(d["calibration"], source=str(p))
+    return d

@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+
+from rgbt.calibration import homography_from_extrinsics
+from rgbt.synthetic import make_rig, rotation_matrix
+
+
+def test_true_points_are_projections_of_the_board(rig):
+    pose = rig.board_poses(1, seed=3)[0]
+    view = rig.render_board_view(pose, 0)
+    assert len(view.ids) >= 10
+    X = rig.board.tag_points(view.ids).reshape(-1, 3) @ pose[0].T + pose[1]
+    np.testing.assert_allclose(rig.rgb.project(X).reshape(-1, 5, 2), view.rgb_points, atol=1e-9)
+    Xt = X @ rig.R.T + rig.t
+    np.testing.assert_allclose(rig.thermal.project(Xt).reshape(-1, 5, 2), view.thermal_points, atol=1e-9)
+    w, h = rig.thermal.image_size
+    assert view.thermal_points[..., 0].min() >= 0 and view.thermal_points[..., 0].max() <= w - 1
+    assert view.thermal_points[..., 1].min() >= 0 and view.thermal_points[..., 1].max() <= h - 1
+
+
+def test_rendered_pixels_match_truth(rig):
+    """The image shows the tag where the truth says: dark ink inside a tag corner, plate outside."""
+    pose = rig.board_poses(1, seed=5)[0]
+    view = rig.render_board_view(pose, 1)
+    grey = view.rgb.mean(axis=2)
+    tl, tr, br, bl, c = view.rgb_points[0]
+    inward = (c - tl) / np.linalg.norm(c - tl)
+    p_in = np.round(tl + inward * 4).astype(int)
+    p_out = np.round(tl - inward * 4).astype(int)
+    assert grey[p_in[1], p_in[0]] < 80 < 150 < grey[p_out[1], p_out[0]]
+    # Thermal polarity is inverted: tag ink is warm (bright), the metal plate dark.
+    th = view.thermal.astype(float)
+    tl, _, _, _, c = view.thermal_points[0]
+    inward = (c - tl) / np.linalg.norm(c - tl)
+    p_in = np.round(tl + inward * 2.5).astype(int)
+    p_out = np.round(tl - inward * 2.5).astype(int)
+    assert th[p_in[1], p_in[0]] > th[p_out[1], p_out[0]] + 40
+
+
+def test_facade_homography_is_exact(rig):
+    """For a fronto-parallel facade at d, H(d) maps undistorted RGB corners onto undistorted thermal ones."""
+    view = rig.render_facade_view(30.0, 0)
+    assert len(view.ids) >= 20
+    H = homography_from_extrinsics(rig.rgb.K, rig.thermal.K, rig.R, rig.t, 30.0)
+    u_r = rig.rgb.undistort_points(view.rgb_points.reshape(-1, 2))
+    u_t = rig.thermal.undistort_points(view.thermal_points.reshape(-1, 2))
+    p = np.c_[u_r, np.ones(len(u_r))] @ H.T
+    np.testing.assert_allclose(p[:, :2] / p[:, 2:], u_t, atol=1e-6)
+    # ... while the homography at infinity is off by the parallax b*f/d (a fraction of a pixel here).
+    H_inf = homography_from_extrinsics(rig.rgb.K, rig.thermal.K, rig.R, rig.t, None)
+    p = np.c_[u_r, np.ones(len(u_r))] @ H_inf.T
+    err = np.linalg.norm(p[:, :2] / p[:, 2:] - u_t, axis=1)
+    expected = np.linalg.norm(rig.t[:2]) * rig.thermal.K[0, 0] / 30.0
+    assert err.mean() == pytest.approx(expected, rel=0.1)
+
+
+def test_poses_reach_every_region_of_the_thermal_frame(rig):
+    poses = rig.board_poses(18, seed=1)
+    w, h = rig.thermal.image_size
+    hits = np.zeros((3, 3), bool)
+    for R_b, t_b in poses:
+        R_t, t_t = rig.to_camera("thermal", R_b, t_b)
+        c = np.array([*np.asarray(rig.board.size_m) / 2, 0.0])
+        uv = rig.thermal.project((R_t @ c + t_t)[None])[0]
+        hits[min(int(uv[1] / h * 3), 2), min(int(uv[0] / w * 3), 2)] = True
+        assert 1.2 <= (R_b @ c + t_b)[2] <= 2.6 + 1e-9
+    assert hits.all()
+
+
+def test_rigs_differ_by_seed_and_respect_baseline():
+    a, b = make_rig(seed=1, rgb_size=(1200, 900)), make_rig(seed=2, rgb_size=(1200, 900), baseline_m=0.05)
+    assert not np.allclose(a.rgb.K, b.rgb.K)
+    assert 0.02 <= np.linalg.norm(a.t) <= 0.03
+    assert np.linalg.norm(b.t) == pytest.approx(0.05)
+    R = rotation_matrix(0.1, -0.2, 0.3)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+
+
+def test_generated_flight_layout(flight_dir, flight_truth):
+    assert (flight_dir / "board.yaml").is_file() and (flight_dir / "facade_board.yaml").is_file()
+    rgb = sorted((flight_dir / "board" / "rgb").glob("*.jpg"))
+    th = sorted((flight_dir / "board" / "thermal").glob("*.png"))
+    assert [p.stem for p in rgb] == [p.stem for p in th] and len(rgb) == 24
+    kinds = [r["kind"] for r in flight_truth["images"]]
+    assert kinds.count("board") == 24 and kinds.count("facade") == 4
+    calib = flight_truth["rig"]
+    assert calib.extrinsics is not None and 0.02 <= calib.extrinsics.baseline_m <= 0.03
+    facade_d = [r["distance_m"] for r in flight_truth["images"] if r["kind"] == "facade"]
+    assert min(facade_d) == pytest.approx(20.0) and max(facade_d) == pytest.approx(40.0)
