@@ -223,7 +223,8 @@ class SyntheticRig:
             rgb_ids=ids_r, thermal_ids=ids_t, rgb_all=pts_r, thermal_all=pts_t,
         )
 
-    def render_board_view(self, pose: tuple[np.ndarray, np.ndarray], rng: np.random.Generator | int = 0) -> SyntheticView:
+    def render_board_view(self, pose: tuple[np.ndarray, np.ndarray],
+                          rng: np.random.Generator | int = 0) -> SyntheticView:
         """Render the calibration board at ``pose`` (board→RGB frame) in both cameras."""
         rng = np.random.default_rng(rng) if isinstance(rng, int) else rng
         return self._render_pair(self.board, pose[0], pose[1], rng, "board")
@@ -336,7 +337,8 @@ def _view_record(view: SyntheticView, rgb_rel: str, th_rel: str) -> dict[str, An
     return {
         "kind": view.kind, "rgb": rgb_rel, "thermal": th_rel, "distance_m": view.distance_m,
         "board_to_rgb": {"R": view.pose[0].tolist(), "t_m": view.pose[1].tolist()},
-        "ids": view.ids.tolist(), "rgb_points": view.rgb_points.tolist(), "thermal_points": view.thermal_points.tolist(),
+        "ids": view.ids.tolist(), "rgb_points": view.rgb_points.tolist(),
+        "thermal_points": view.thermal_points.tolist(),
         "rgb_ids": view.rgb_ids.tolist(), "rgb_all": view.rgb_all.tolist(),
         "thermal_ids": view.thermal_ids.tolist(), "thermal_all": view.thermal_all.tolist(),
     }
