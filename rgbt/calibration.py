@@ -368,6 +368,10 @@ def save_calibration(calib: RigCalibration, path: str | Path) -> Path:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text + "\n")
+        # mkstemp creates the file 0600; a calibration is meant to be shared: use the umask's default.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -1,0 +1,91 @@
+"""``rgbt export``: registered RGBT samples as WebDataset tar shards with a manifest."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The export options (shared with ``scripts/build_dataset.py``)."""
+    src = p.add_argument_group("inputs")
+    src.add_argument("--rgb", type=Path, help="folder of RGB images (paired with --thermal by file name)")
+    src.add_argument("--thermal", type=Path, help="folder of thermal images")
+    src.add_argument("--masks", type=Path, help="folder of label masks named like the pairs (optional)")
+    src.add_argument("--manifest", type=Path,
+                     help="CSV with columns rgb, thermal[, mask][, distance_m] instead of the folders")
+    src.add_argument("--calibration", type=Path, required=True, help="calibration JSON from `rgbt calibrate`")
+    src.add_argument("--distance-m", type=float, default=None,
+                     help="plane distance for the homography in metres (default: the calibration's)")
+    src.add_argument("--thermal-range", type=float, nargs=2, metavar=("LO", "HI"), default=None,
+                     help="thermal values mapped to 0 and 1 (needed for float radiometric data)")
+    src.add_argument("--mask-frame", choices=("thermal", "rgb"), default="thermal",
+                     help="camera whose raw images the masks were drawn on (default thermal)")
+    src.add_argument("--ignore-index", type=int, default=255,
+                     help="mask label of pixels outside the valid region, 0..65535 (default 255)")
+    out = p.add_argument_group("output")
+    out.add_argument("--out", type=Path, required=True, help="output folder for the shards and manifest.json")
+    out.add_argument("--samples-per-shard", type=int, default=100, help="samples per tar shard (default 100)")
+    out.add_argument("--image-dtype", choices=("float32", "float16"), default="float32",
+                     help="dtype of the stored image tensors (default float32, lossless)")
+    out.add_argument("--num-shards", type=int, default=1,
+                     help="split the work into this many independent jobs (default 1)")
+    out.add_argument("--shard-index", type=int, default=0,
+                     help="which of the --num-shards jobs this is, 0-based: it writes the tar shards k with "
+                     "k %% num-shards == shard-index (default 0)")
+    out.add_argument("--workers", type=int, default=0,
+                     help="DataLoader worker processes reading the images (default 0: this process)")
+    mode = out.add_mutually_exclusive_group()
+    mode.add_argument("--resume", action="store_true", help="keep finished shards in --out and write the rest")
+    mode.add_argument("--overwrite", action="store_true",
+                      help="write this job's shards again even if finished, replacing an earlier export in --out")
+    out.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export",
+        help="write registered RGBT samples as WebDataset tar shards with a manifest",
+        description="Warp every RGB/thermal pair into the thermal camera's undistorted frame and write "
+        "WebDataset tar shards (KEY.image.pth, KEY.valid.png, KEY.mask.png, KEY.json) and OUT/manifest.json. "
+        "Unreadable images and files without a twin are skipped and listed in the manifest; the exit "
+        "code is then 3 (0 when nothing was skipped).",
+    )
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rgbt.export import dataset_for_export, export_dataset
+
+    kwargs = {"mask_frame": args.mask_frame, "ignore_index": args.ignore_index}
+    if args.thermal_range is not None:
+        kwargs["thermal_range"] = tuple(args.thermal_range)
+    dataset, skipped_inputs = dataset_for_export(
+        args.calibration, rgb_dir=args.rgb, thermal_dir=args.thermal, manifest=args.manifest,
+        masks_dir=args.masks, distance_m=args.distance_m, **kwargs)
+    if len(dataset) == 0:
+        where = args.manifest if args.manifest is not None else f"{args.rgb} and {args.thermal}"
+        raise ValueError(f"{where}: no RGB/thermal pairs to export ({len(skipped_inputs)} unpaired file(s))")
+    result = export_dataset(
+        dataset, args.out, samples_per_shard=args.samples_per_shard, num_shards=args.num_shards,
+        shard_index=args.shard_index, workers=args.workers, resume=args.resume, overwrite=args.overwrite,
+        image_dtype=args.image_dtype, skipped_inputs=skipped_inputs, calibration_source=args.calibration,
+        progress=not args.quiet)
+
+    written = len(result.shards_written)
+    mb = result.bytes_written / 1e6
+    print(f"{result.out_dir}: wrote {result.samples_written} sample(s) in {written} shard(s), {mb:.1f} MB, "
+          f"{result.samples_per_second:.1f} samples/s"
+          + (f"; kept {len(result.shards_resumed)} finished shard(s)" if result.shards_resumed else ""))
+    state = "complete" if result.complete else "not complete yet (other jobs' shards are missing)"
+    print(f"manifest: {result.manifest} ({state})")
+    if result.skipped:
+        print(f"skipped {len(result.skipped)} input(s) (listed in the manifest):", file=sys.stderr)
+        for s in result.skipped[:10]:
+            what = s.get("path") or s.get("rgb") or s.get("thermal") or f"sample {s.get('index')}"
+            print(f"  {what}: {s['reason']}", file=sys.stderr)
+        if len(result.skipped) > 10:
+            print(f"  ... and {len(result.skipped) - 10} more", file=sys.stderr)
+    return result.exit_code

@@ -1,0 +1,50 @@
+"""``rgbt report``: plots and plain-words warnings for a calibration file."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "report",
+        help="write PNG plots and warnings that show whether a calibration is good",
+        description="Write the calibration report into --out: errors_scatter.png (registration error x vs y "
+        "per homography), errors_by_distance.png (per pair error vs board distance), per_view_rms.png (each "
+        "camera's reprojection RMS per view), coverage.png (where the board was seen in each image), "
+        "overlay.png (the sample pair's RGB warped onto the thermal image, checkerboard and edge blend) and "
+        "report.txt (summary table and plain-words warnings). Needs matplotlib (pip install 'rgbt[plots]').",
+    )
+    p.add_argument("calibration", type=Path, help="calibration file written by 'rgbt calibrate'")
+    p.add_argument("--out", required=True, type=Path, help="folder for the report (created if missing)")
+    p.add_argument("--rgb-image", type=Path, help="RGB image for the overlay (default: the sample pair in the file)")
+    p.add_argument("--thermal-image", type=Path, help="thermal image for the overlay (with --rgb-image)")
+    p.set_defaults(func=run)
+
+
+def write_report_or_explain(calibration: Path, out: Path, rgb_image: Path | None = None,
+                            thermal_image: Path | None = None) -> list[Path]:
+    """``rgbt.report.write_report`` with a missing matplotlib turned into a one-line user error."""
+    from rgbt.cli import UserError
+    from rgbt.report import PlotDependencyError, write_report
+
+    try:
+        return write_report(calibration, out, rgb_image=rgb_image, thermal_image=thermal_image)
+    except PlotDependencyError as e:
+        raise UserError(str(e)) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from rgbt.calibration import load_calibration
+    from rgbt.report import report_warnings
+
+    if (args.rgb_image is None) != (args.thermal_image is None):
+        raise ValueError("give both --rgb-image and --thermal-image, or neither")
+    calib = load_calibration(args.calibration)
+    written = write_report_or_explain(args.calibration, args.out, args.rgb_image, args.thermal_image)
+    for w in report_warnings(calib):
+        print(f"warning: {w}")
+    for p in written:
+        print(f"wrote {p}")
+    return 0
