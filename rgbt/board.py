@@ -51,8 +51,21 @@ class Board:
 
     For ``apriltag_grid`` boards ``rows``/``cols`` count tags; ``tag_size_m`` is the side of a tag's
     black border square and ``tag_spacing_m`` the gap between neighbouring tags. ``id_order`` is
-    ``"top_down"`` (ids run left→right, then top→bottom, as in DESIGN.md) or ``"bottom_up"`` (Kalibr:
-    tag 0 at the bottom-left of the printed grid, ids run left→right, then bottom→top).
+    ``"top_down"`` (ids run left→right, then top→bottom, as in DESIGN.md), ``"bottom_up"`` (tag 0 at
+    the bottom-left, ids run left→right, then bottom→top) or ``"right_to_left"`` (tag 0 at the
+    top-right, ids run right→left, then top→bottom). Kalibr's AprilGrid is ``"right_to_left"``: Kalibr
+    draws tag 0 at the bottom-left, but its tags are drawn rotated 180° from the corner order OpenCV
+    decodes, so with the tags upright (as this frame has them) tag 0 is at the top-right. Measured
+    on real Kalibr grids (EuRoC, TUM-VI): median homography residual 3 px with this order, 50 px
+    with ``"bottom_up"``.
+
+    ``chessboard``: ``rows`` x ``cols`` inner corners of side ``square_size_m``; ``hidden_squares``
+    (row, col, n_rows, n_cols) names a block of squares covered by something else (a coded board's
+    marker); corners touching it are never detected. ``circles``: ``rows`` x ``cols`` circles,
+    centre spacing ``spacing_m``; asymmetric grids (``symmetric: false``) follow OpenCV: circle
+    (r, c) at ((2c + r % 2) * spacing, r * spacing). ``charuco``: ``rows`` x ``cols`` squares,
+    ``marker_size_m`` markers from ``dictionary`` (e.g. ``DICT_5X5_100``). Keypoint layouts and
+    detection: ``rgbt.patterns``.
     """
 
     rows: int
@@ -71,6 +84,7 @@ class Board:
     spacing_m: float = 0.0
     symmetric: bool = True
     dictionary: str = ""
+    hidden_squares: tuple[int, ...] = ()
     name: str = ""
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
@@ -88,14 +102,20 @@ class Board:
                 raise BoardError("tag_size_m must be > 0 and tag_spacing_m >= 0")
             if self.border_bits not in (1, 2):
                 raise BoardError(f"border_bits must be 1 or 2, got {self.border_bits}")
-            if self.id_order not in ("top_down", "bottom_up"):
-                raise BoardError(f"id_order must be 'top_down' or 'bottom_up', got {self.id_order!r}")
+            if self.id_order not in ("top_down", "bottom_up", "right_to_left"):
+                raise BoardError(f"id_order must be 'top_down', 'bottom_up' or 'right_to_left', "
+                                 f"got {self.id_order!r}")
             n_dict = cv2.aruco.getPredefinedDictionary(APRILTAG_DICTIONARIES[self.family]).bytesList.shape[0]
             if self.first_id < 0 or self.first_id + self.rows * self.cols > n_dict:
                 raise BoardError(
                     f"ids {self.first_id}..{self.first_id + self.rows * self.cols - 1} do not fit in "
                     f"{self.family} ({n_dict} codes)"
                 )
+        else:
+            from rgbt.patterns import check_pattern_board
+
+            object.__setattr__(self, "hidden_squares", tuple(int(v) for v in self.hidden_squares))
+            check_pattern_board(self)
 
     # ----------------------------------------------------------------------------------------- ids
     @property
@@ -110,7 +130,9 @@ class Board:
             return (self.cols * self.tag_size_m + (self.cols - 1) * self.tag_spacing_m,
                     self.rows * self.tag_size_m + (self.rows - 1) * self.tag_spacing_m)
         if self.type == "circles":
-            w = (self.cols - 1) * self.spacing_m * (1.0 if self.symmetric else 2.0)
+            if self.symmetric:
+                return ((self.cols - 1) * self.spacing_m, (self.rows - 1) * self.spacing_m)
+            w = (2 * (self.cols - 1) + (1 if self.rows > 1 else 0)) * self.spacing_m
             return (w, (self.rows - 1) * self.spacing_m)
         # chessboard / charuco: rows/cols count squares for charuco, inner corners for chessboard
         n_c, n_r = (self.cols, self.rows) if self.type == "charuco" else (self.cols + 1, self.rows + 1)
@@ -124,6 +146,8 @@ class Board:
         r, c = divmod(k, self.cols)
         if self.id_order == "bottom_up":
             r = self.rows - 1 - r
+        elif self.id_order == "right_to_left":
+            c = self.cols - 1 - c
         return r, c
 
     @property
@@ -189,7 +213,9 @@ class Board:
         Cells are filled by area coverage, so edges are anti-aliased and unbiased.
         """
         if self.type != "apriltag_grid":
-            raise BoardError(f"render() supports apriltag_grid boards, this one is {self.type!r}")
+            from rgbt.patterns import render_pattern
+
+            return render_pattern(self, px_per_m, margin_m)
         if margin_m is None:
             margin_m = max(self.tag_spacing_m, self.tag_size_m * 0.25)
         w_m, h_m = self.size_m
@@ -216,7 +242,9 @@ class Board:
     def to_svg(self, margin_m: float | None = None) -> str:
         """SVG of the board in millimetres at true scale (black cells as merged rectangles per row)."""
         if self.type != "apriltag_grid":
-            raise BoardError(f"to_svg() supports apriltag_grid boards, this one is {self.type!r}")
+            from rgbt.patterns import pattern_svg
+
+            return pattern_svg(self, margin_m)
         if margin_m is None:
             margin_m = max(self.tag_spacing_m, self.tag_size_m * 0.25)
         w_m, h_m = self.size_m
@@ -270,6 +298,7 @@ class Board:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["excluded_ids"] = list(self.excluded_ids)
+        d["hidden_squares"] = list(self.hidden_squares)
         d.pop("extra")
         return d
 
@@ -295,6 +324,10 @@ class Board:
         try:
             if "excluded_ids" in kwargs:
                 kwargs["excluded_ids"] = tuple(int(i) for i in (kwargs["excluded_ids"] or ()))
+            if "hidden_squares" in kwargs:
+                kwargs["hidden_squares"] = tuple(int(i) for i in (kwargs["hidden_squares"] or ()))
+            if "symmetric" in kwargs and not isinstance(kwargs["symmetric"], bool):
+                raise ValueError(f"symmetric must be true or false, got {kwargs['symmetric']!r}")
             for k in ("rows", "cols", "border_bits", "first_id"):
                 if k in kwargs:
                     kwargs[k] = int(kwargs[k])
@@ -320,7 +353,7 @@ class Board:
             tag_size_m=size,
             tag_spacing_m=float(d["tagSpacing"]) * size,
             first_id=0,
-            id_order="bottom_up",
+            id_order="right_to_left",
             name="kalibr-aprilgrid",
         )
 

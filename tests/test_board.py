@@ -44,10 +44,11 @@ def test_kalibr_and_basalt_files_load(tmp_path):
     k = tmp_path / "aprilgrid.yaml"
     k.write_text("target_type: 'aprilgrid'\ntagCols: 6\ntagRows: 6\ntagSize: 0.088\ntagSpacing: 0.3\n")
     b = load_board(k)
-    assert (b.rows, b.cols, b.border_bits, b.id_order) == (6, 6, 2, "bottom_up")
+    assert (b.rows, b.cols, b.border_bits, b.id_order) == (6, 6, 2, "right_to_left")
     assert b.tag_spacing_m == pytest.approx(0.0264)
-    # Kalibr: tag 0 at the bottom-left of the printed grid.
-    assert b.tag_grid_position(0) == (5, 0) and b.tag_grid_position(35) == (0, 5)
+    # Kalibr draws tag 0 at the bottom-left with its tags rotated 180° from OpenCV's corner order:
+    # with the tags upright, tag 0 is at the top-right (checked on real grids in test_realdata.py).
+    assert b.tag_grid_position(0) == (0, 5) and b.tag_grid_position(35) == (5, 0)
     j = tmp_path / "aprilgrid_6x6.json"
     j.write_text(json.dumps({"tagCols": 6, "tagRows": 6, "tagSize": 0.088, "tagSpacing": 0.3}))
     assert load_board(j).tag_size_m == pytest.approx(0.088)

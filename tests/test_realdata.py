@@ -1,0 +1,112 @@
+"""Checks on the real photographs in ../shared/realdata (skipped, with the reason, when it is absent).
+
+The unit tests (test_io.py, test_patterns.py) stand on their own; these measure the same code on what
+real cameras produce. The photographs are read in place, never copied into the repository.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rgbt.realdata import board_for, default_data_dir
+
+DATA = default_data_dir()
+
+
+def _need(name: str):
+    folder = DATA / name
+    if not folder.is_dir():
+        pytest.skip(f"real-data set {name} not found under {DATA} (the shared real photographs are absent)")
+    return folder
+
+
+def test_m2ea_rjpeg_raw_counts():
+    from rgbt.io import read_thermal
+
+    root = _need("m2ea_dji_irmapper")
+    raw, info = read_thermal(root / "M2EA_IR.JPG")
+    assert raw.shape == (512, 640) and raw.dtype == np.uint16 and info["source"] == "dji_rjpeg"
+    assert info["segments"] == 11 and "MAVIC2-ENTERPRISE-ADVANCED" in info["camera"]
+    assert 15000 < raw.min() < raw.max() < 20000  # ~17120..18176 in this image
+    # The visible picture's palette scalar follows the raw counts (better than its luminance does).
+    pal, pinfo = read_thermal(root / "M2EA_IR.JPG", "palette")
+    grey, _ = read_thermal(root / "M2EA_IR.JPG", "grey")
+
+    def rank(a):
+        return np.argsort(np.argsort(a.ravel())).astype(float)
+
+    r_pal = np.corrcoef(rank(pal), rank(raw))[0, 1]
+    r_lum = np.corrcoef(rank(grey), rank(raw))[0, 1]
+    assert r_pal > 0.98 and r_pal > r_lum
+
+
+def test_kalibr_grid_ids_run_right_to_left_with_upright_tags():
+    """Kalibr draws tag 0 at the bottom-left with its tags rotated 180° from OpenCV's corner order:
+    only the right_to_left layout fits real grids with one homography."""
+    import cv2
+
+    from rgbt.detect import detect_file
+
+    root = _need("aprilgrid_rs_tag36h11")
+    board = board_for("aprilgrid_rs_tag36h11", DATA)
+    assert board.id_order == "right_to_left"
+    from dataclasses import replace
+
+    for name in ("EuRoC", "TUM_VI"):
+        d = detect_file(root / f"{name}.png", board)
+        keys, uv = d.keypoints(include_centres=False)
+        err = {}
+        for order in ("right_to_left", "bottom_up"):
+            X = replace(board, id_order=order).keypoint_positions(keys)[:, :2]
+            H, _ = cv2.findHomography(X, uv, 0)
+            err[order] = np.median(np.linalg.norm(cv2.perspectiveTransform(X[None], H)[0] - uv, axis=1))
+        assert err["right_to_left"] < 5 and err["bottom_up"] > 30, err
+
+
+@pytest.mark.xfail(strict=False, reason="tag detection is rgbt.detect's; when written it found right 31/36, top 26/36 "
+                   "(grazing fisheye views) and two_boards 36/72 (the second board repeats ids 0-35)")
+def test_aprilgrid_expected_counts():
+    from rgbt.realdata import APRILGRID_EXPECTED, _check_aprilgrid
+
+    rows = {r.item: r for r in _check_aprilgrid(_need("aprilgrid_rs_tag36h11"), False)}
+    got = {k: rows[k].values.get("tags") for k in APRILGRID_EXPECTED}
+    assert got == APRILGRID_EXPECTED
+
+
+@pytest.fixture(scope="module")
+def vimslab():
+    from rgbt.realdata import _check_vimslab
+
+    return {r.item: r for r in _check_vimslab(_need("vimslab_thermal_rgb_checkerboard"), False)}
+
+
+def test_vimslab_heated_boards_found(vimslab):
+    assert vimslab["all thermal frames"].ok, vimslab["all thermal frames"].found
+    assert vimslab["all rgb frames"].ok, vimslab["all rgb frames"].found
+    for cam in ("thermal_5003", "thermal_5270", "rgb_13020556_resized640", "rgb_13232653"):
+        assert vimslab[cam].values["rms_px"] < 0.6, (cam, vimslab[cam].rms)
+
+
+def test_vimslab_labels_agree_between_cameras(vimslab):
+    """One homography per frame maps the RGB corners onto the thermal ones to well under a pixel:
+    the two cameras labelled every board (partial views too) the same way."""
+    for item, row in vimslab.items():
+        if item.startswith("registration"):
+            assert row.values["frames"] == 8 and row.values["per_frame_h_mean_px"] < 0.6, (item, row.rms)
+
+
+def test_mrt_coded_board_calibrates():
+    from rgbt.realdata import _check_mrt
+
+    (row,) = _check_mrt(_need("mrt_thermal_coded_checkerboard"), False, step=3)
+    assert row.values["frames"] == 20 and row.values["corners"] >= 20 * 40
+    assert row.values["rms_px"] < 0.6 and 340 < row.values["fx"] < 410
+
+
+def test_sean85914_pair():
+    from rgbt.realdata import _check_sean
+
+    rows = {r.item: r for r in _check_sean(_need("sean85914_realsense_thermal_pair"), False)}
+    assert rows["thermal"].ok and rows["rgb"].ok
+    assert float(rows["thermal"].rms) < 1.0 and float(rows["rgb"].rms) < 1.0
