@@ -30,6 +30,8 @@ __all__ = [
     "homography_from_extrinsics",
     "load_calibration",
     "save_calibration",
+    "atomic_write_text",
+    "jsonable",
 ]
 
 SCHEMA = "rgbt.calibration/1"
@@ -131,7 +133,7 @@ class CameraModel:
             "rms_px": self.rms_px,
             "views_used": self.views_used,
         }
-        d.update(_jsonable(self.extra))
+        d.update(jsonable(self.extra))
         return d
 
     @classmethod
@@ -180,7 +182,7 @@ class Extrinsics:
         return float(np.linalg.norm(self.t_m))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"R": self.R.tolist(), "t_m": self.t_m.tolist(), **_jsonable(self.extra)}
+        return {"R": self.R.tolist(), "t_m": self.t_m.tolist(), **jsonable(self.extra)}
 
 
 @dataclass
@@ -198,7 +200,7 @@ class Homography:
         self.H = self.H / self.H[2, 2] if abs(self.H[2, 2]) > 1e-12 else self.H
 
     def to_dict(self) -> dict[str, Any]:
-        return {"H": self.H.tolist(), "distance_m": self.distance_m, **_jsonable(self.extra)}
+        return {"H": self.H.tolist(), "distance_m": self.distance_m, **jsonable(self.extra)}
 
 
 def homography_from_extrinsics(
@@ -263,12 +265,12 @@ class RigCalibration:
             d["homography"] = self.homography.to_dict()
         if self.homography_paper is not None:
             d["homography_paper"] = self.homography_paper.to_dict()
-        d["errors"] = _jsonable(self.errors)
+        d["errors"] = jsonable(self.errors)
         if self.board is not None:
-            d["board"] = _jsonable(self.board)
-        d["versions"] = _jsonable(self.versions)
+            d["board"] = jsonable(self.board)
+        d["versions"] = jsonable(self.versions)
         d["inputs_hash"] = self.inputs_hash
-        d.update(_jsonable(self.extra))
+        d.update(jsonable(self.extra))
         return d
 
     def geometry_hash(self) -> str:
@@ -324,18 +326,24 @@ def _homography(d: Any, name: str) -> Homography | None:
                       extra={k: v for k, v in d.items() if k not in ("H", "distance_m")})
 
 
-def _jsonable(x: Any) -> Any:
+def jsonable(x: Any) -> Any:
+    """Make ``x`` JSON-safe, recursively: arrays and tensors to lists, numpy scalars to numbers, paths to
+    strings, non-finite floats to None (JSON has no infinity: a plane at infinity is null)."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
+        return [jsonable(v) for v in x]
     if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
+        return jsonable(x.item())
+    if hasattr(x, "tolist") and callable(x.tolist):  # numpy arrays, torch tensors
+        return jsonable(x.tolist())
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, Path):
+        return str(x)
+    if x is None or isinstance(x, (str, int, bool)):
+        return x
+    return str(x)
 
 
 def load_calibration(path: str | Path | RigCalibration) -> RigCalibration:
@@ -361,13 +369,18 @@ def load_calibration(path: str | Path | RigCalibration) -> RigCalibration:
 
 def save_calibration(calib: RigCalibration, path: str | Path) -> Path:
     """Write the calibration as JSON atomically (an existing file is replaced only on success)."""
+    return atomic_write_text(path, json.dumps(calib.to_dict(), indent=2) + "\n")
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file and a rename: readers never see half a file,
+    and an existing file is replaced only once the new one is complete."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(calib.to_dict(), indent=2)
     fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as f:
-            f.write(text + "\n")
+            f.write(text)
         # mkstemp creates the file 0600; a calibration is meant to be shared: use the umask's default.
         umask = os.umask(0)
         os.umask(umask)

@@ -43,6 +43,7 @@ import cv2
 import numpy as np
 
 from rgbt.board import APRILTAG_DICTIONARIES, Board
+from rgbt.calibration import jsonable
 from rgbt.io import ImageReadError, read_image
 
 __all__ = [
@@ -163,7 +164,7 @@ class Detections:
             "image_size": list(self.image_size),
             "camera": self.camera,
             "reason": self.reason,
-            "info": _jsonable(self.info),
+            "info": jsonable(self.info),
         }
 
     @classmethod
@@ -180,18 +181,6 @@ class Detections:
         return cls(ids, corners, np.asarray(centres, float).reshape(-1, 2), tuple(d["image_size"]),
                    path=d.get("path"), camera=d.get("camera", "rgb"), reason=d.get("reason", ""),
                    info=dict(d.get("info", {})))
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
 
 
 def _centres(corners: np.ndarray) -> np.ndarray:
@@ -1583,14 +1572,44 @@ def _detect_points(gray: np.ndarray, board: Board, cam: str, polarity: str, flat
 
 
 # ================================================================================================ files
+# Colour images up to this size may be false-colour thermal frames (palette images, R-JPEG previews).
+_MAX_PALETTE_PX = 1280
+
+
+def read_for_detection(path: str | Path, camera: str = "auto") -> tuple[np.ndarray, str, dict[str, Any]]:
+    """Read an image the way detection wants it; returns ``(image, camera, thermal_info)``.
+
+    Thermal files go through :func:`rgbt.io.read_thermal`: raw counts from DJI/FLIR R-JPEGs and the
+    palette scalar of false-colour images (their luminance is not monotonic in temperature). With
+    ``camera="auto"`` a small colour image is taken as thermal only when its colours follow one
+    palette curve; anything else is read as it is stored (:func:`rgbt.io.read_image`).
+    """
+    from rgbt.io import read_thermal
+
+    if camera == "thermal":
+        arr, info = read_thermal(path, "auto")
+        return arr, "thermal", info
+    img = read_image(path)
+    if camera == "auto" and img.ndim == 3 and max(img.shape[:2]) <= _MAX_PALETTE_PX \
+            and _resolve_camera(img, "auto") == "rgb":
+        arr, info = read_thermal(path, "auto")
+        if info.get("source") in ("palette", "dji_rjpeg", "flir_rjpeg"):
+            return arr, "thermal", info
+    return img, camera, {}
+
+
 def detect_file(path: str | Path, board: Board, **kwargs: Any) -> Detections:
-    """Read an image with :func:`rgbt.io.read_image` (bit depth kept) and :func:`detect` in it.
+    """Read an image (:func:`read_for_detection`: bit depth kept, thermal palettes and R-JPEGs decoded
+    to their scalar) and :func:`detect` in it.
 
     Raises:
         ImageReadError: the file is missing or cannot be decoded (the message names it).
     """
-    img = read_image(path)
-    return detect(img, board, path=str(path), **kwargs)
+    img, camera, tinfo = read_for_detection(path, kwargs.pop("camera", "auto"))
+    det = detect(img, board, path=str(path), camera=camera, **kwargs)
+    if tinfo:
+        det.info["thermal_source"] = {k: tinfo[k] for k in ("source", "palette", "units") if k in tinfo}
+    return det
 
 
 def image_paths(paths: Iterable[str | Path]) -> list[Path]:

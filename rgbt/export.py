@@ -45,6 +45,8 @@ import cv2
 import numpy as np
 import torch
 
+from rgbt.calibration import jsonable
+
 try:
     import fcntl
 except ImportError:  # pragma: no cover - not POSIX
@@ -115,29 +117,8 @@ def _describe_inputs(dataset: Any) -> list[dict[str, Any]]:
     return out
 
 
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, torch.Tensor):
-        return _jsonable(v.tolist())
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, np.generic):
-        return _jsonable(v.item())
-    if isinstance(v, float):
-        # JSON has no infinity: a plane at infinity is null, as in the calibration file
-        return v if math.isfinite(v) else None
-    if isinstance(v, Path):
-        return str(v)
-    if v is None or isinstance(v, (str, int, bool)):
-        return v
-    return str(v)
-
-
 def _dumps(obj: Any) -> bytes:
-    return json.dumps(_jsonable(obj), sort_keys=True, separators=(",", ":")).encode()
+    return json.dumps(jsonable(obj), sort_keys=True, separators=(",", ":")).encode()
 
 
 # ---------------------------------------------------------------------------------------------- files on disk
@@ -656,7 +637,7 @@ def write_manifest(out_dir: str | Path) -> dict[str, Any]:
             "samples": samples,
             "skipped": [*plan["skipped_inputs"], *skipped],
         }
-        _atomic_write(out / "manifest.json", json.dumps(_jsonable(manifest), indent=1).encode())
+        _atomic_write(out / "manifest.json", json.dumps(jsonable(manifest), indent=1).encode())
     return manifest
 
 

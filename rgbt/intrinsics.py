@@ -25,7 +25,6 @@ import json
 import math
 import os
 import re
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +33,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from rgbt.calibration import CAMERA_MODELS, CalibrationError, CameraModel
+from rgbt.calibration import CAMERA_MODELS, CalibrationError, CameraModel, atomic_write_text
 
 __all__ = [
     "MODELS",
@@ -985,18 +984,7 @@ def format_report(result: CameraCalibrationResult, max_views: int | None = None)
 # --------------------------------------------------------------------------------- one-camera files
 def save_camera(model: CameraModel, path: str | Path) -> Path:
     """Write one camera (``CameraModel.to_dict()``, the calibration schema's camera part) as JSON, atomically."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(model.to_dict(), indent=2)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text + "\n")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p
+    return atomic_write_text(path, json.dumps(model.to_dict(), indent=2) + "\n")
 
 
 def load_camera(path: str | Path, camera: str | None = None) -> CameraModel:

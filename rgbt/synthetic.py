@@ -88,6 +88,9 @@ class SyntheticRig:
         self.R, self.t = np.asarray(R, float), np.asarray(t, float).reshape(3)
         self.board = board
         self.seed = seed
+        # Sub-samples per pixel side: thermal tags can be ~2 px per cell at grazing angles, where a
+        # single bilinear texture lookup per pixel would alias; the block mean is exact area sampling.
+        self.supersample = {"rgb": 1, "thermal": 3}
         self._rays: dict[str, np.ndarray] = {}
         self._textures: dict[tuple[int, int], tuple[np.ndarray, float]] = {}
 
@@ -137,13 +140,17 @@ class SyntheticRig:
 
     # -------------------------------------------------------------------------------- rendering
     def _camera_rays(self, name: str) -> np.ndarray:
-        """Normalized undistorted ray (x, y) of every pixel centre, (H, W, 2) float64, cached."""
+        """Normalized undistorted ray (x, y) of every sub-sample, (H*ss, W*ss, 2) float64, cached."""
         if name not in self._rays:
             cam = self.camera(name)
             w, h = cam.image_size
-            uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+            ss = self.supersample[name]
+            # Sub-sample k of pixel i sits at i + (k + 0.5) / ss - 0.5 (OpenCV pixel centres).
+            us = (np.arange(w * ss, dtype=np.float64) + 0.5) / ss - 0.5
+            vs = (np.arange(h * ss, dtype=np.float64) + 0.5) / ss - 0.5
+            uu, vv = np.meshgrid(us, vs)
             pts = np.stack([uu.ravel(), vv.ravel()], axis=1)
-            self._rays[name] = cam.undistort_points(pts, to_normalized=True).reshape(h, w, 2)
+            self._rays[name] = cam.undistort_points(pts, to_normalized=True).reshape(h * ss, w * ss, 2)
         return self._rays[name]
 
     def _texture(self, board: Board, px_per_m: float) -> tuple[np.ndarray, float, float]:
@@ -178,7 +185,7 @@ class SyntheticRig:
         qx, qy, s = self._board_coords(name, R_c, t_c)
         centre = np.array([*np.asarray(board.size_m) / 2, 0.0])
         depth = float(np.linalg.norm(R_c @ centre + t_c))
-        footprint = depth / cam.K[0, 0]  # metres per pixel at the board centre, roughly
+        footprint = depth / (cam.K[0, 0] * self.supersample[name])  # metres per sub-sample at the centre
         tex, margin, ppm = self._texture(board, 1.5 / footprint)
         mx = ((qx + margin) * ppm - 0.5).astype(np.float32)
         my = ((qy + margin) * ppm - 0.5).astype(np.float32)
@@ -259,7 +266,7 @@ class SyntheticRig:
         ink = np.array([0.08, 0.08, 0.09])
         light = 0.85 + 0.3 * _smooth_noise((h, w), rng, 2, 1.0)[..., None]
         board_col = ink + (plate - ink) * alb[..., None]
-        img = np.where(inside[..., None], board_col, bg) * light
+        img = _block_mean(np.where(inside[..., None], board_col, bg) * light, self.supersample["rgb"])
         img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.6)
         img = img * 255 + rng.normal(0, 2.0, img.shape)
         return np.clip(img, 0, 255).astype(np.uint8)
@@ -280,9 +287,18 @@ class SyntheticRig:
         yy, xx = np.mgrid[0:h, 0:w]
         r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
         temp = temp * (1.0 - 0.12 * r2) + 0.05 * (xx / w)  # vignetting and a sensor gradient
+        temp = _block_mean(temp, self.supersample["thermal"])
         temp = cv2.GaussianBlur(temp.astype(np.float32), (0, 0), 1.0)
         img = temp * 255 + rng.normal(0, 2.5, temp.shape)
         return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _block_mean(img: np.ndarray, ss: int) -> np.ndarray:
+    """Average ss x ss blocks: (H*ss, W*ss, ...) -> (H, W, ...)."""
+    if ss == 1:
+        return img
+    h, w = img.shape[0] // ss, img.shape[1] // ss
+    return img.reshape(h, ss, w, ss, *img.shape[2:]).mean(axis=(1, 3))
 
 
 def _smooth_noise(shape: tuple[int, int], rng: np.random.Generator, cells: int, amp: float) -> np.ndarray:

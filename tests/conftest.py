@@ -9,6 +9,17 @@ import pytest
 from rgbt.synthetic import generate_dataset, load_ground_truth, make_rig
 
 
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread, as in a DataLoader worker (and kind to the shared 2-core test machine)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="session")
 def rig():
     """The default synthetic rig (seed 0): RGB 2400x1800, thermal 640x512."""

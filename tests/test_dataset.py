@@ -23,13 +23,7 @@ from rgbt.warp import RGBTWarp
 N_PAIRS = 4
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """As in a DataLoader worker (and kind to the shared 2-core test machine)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def smooth_image(size: tuple[int, int], channels: int, seed: int, cell_px: int) -> np.ndarray:

@@ -563,3 +563,27 @@ def test_kalibr_aprilgrid_real_images():
         d = detect_file(root / name, grid)
         assert len(d) == 36, (name, d.reason)
         assert not d.info["refine"].get("unrefined")
+
+
+def test_false_colour_thermal_file_is_read_through_its_palette(tmp_path):
+    """A low-resolution iron-palette thermal frame: detect_file recovers the scalar and finds the tags."""
+    from rgbt.board import Board as _Board
+    from rgbt.detect import detect_file
+    from rgbt.io import palette_lut
+    from rgbt.synthetic import make_rig
+
+    board = _Board(rows=4, cols=5, tag_size_m=0.12, tag_spacing_m=0.03)
+    rig = make_rig(4, rgb_size=(800, 600), thermal_size=(320, 256), board=board)
+    lut = palette_lut("iron")
+    lut = (lut * 255 if lut.max() <= 1 else lut).astype(np.uint8)
+    view = rig.render_board_view(rig.board_poses(1, seed=2)[0], 0)
+    path = tmp_path / "ir_0001.png"
+    cv2.imwrite(str(path), lut[view.thermal][..., ::-1])
+    for camera in ("auto", "thermal"):
+        det = detect_file(path, board, camera=camera)
+        assert det.camera == "thermal" and det.info["thermal_source"]["source"] == "palette"
+        truth = dict(zip(view.thermal_ids.tolist(), view.thermal_all[:, :4], strict=True))
+        common = [i for i in det.ids.tolist() if i in truth]
+        assert len(common) >= len(view.thermal_ids) - 1
+        err = np.concatenate([det.corners[det.ids.tolist().index(i)] - truth[i] for i in common])
+        assert np.sqrt((err ** 2).sum(axis=1).mean()) < 0.5

@@ -26,6 +26,8 @@ def run(args: argparse.Namespace) -> int:
     out = args.out.with_suffix("") if args.out.suffix in (".svg", ".png") else args.out
     svg, png = board.write_print_files(out, dpi=args.dpi)
     w, h = board.size_m
-    print(f"{board.name}: {board.rows}x{board.cols} {board.family} tags, pattern {w * 1000:.1f} x {h * 1000:.1f} mm")
+    what = {"apriltag_grid": f"{board.family} tags", "chessboard": "inner corners", "circles": "circles",
+            "charuco": "squares (ChArUco)"}[board.type]
+    print(f"{board.name}: {board.rows}x{board.cols} {what}, pattern {w * 1000:.1f} x {h * 1000:.1f} mm")
     print(f"wrote {svg} (mm, true scale) and {png} ({args.dpi:g} dpi)")
     return 0
