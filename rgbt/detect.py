@@ -19,10 +19,20 @@ Data flow, top to bottom in this module:
    the blur. Measured on the synthetic rig (RGB 2400×1800, thermal 640×512): decoder corners 0.72 / 0.76 px
    RMS, cornerSubPix 0.25 / 0.44, OpenCV's AprilTag refinement 0.14 / 0.23, edges 0.07 / 0.29,
    template 0.06 / 0.08, auto 0.07 / 0.08.
-4. **Recover** board tags the decoder missed, where their decoded neighbours say they must be (fitted
-   with the template, kept only if their code then reads right).
+4. **Recover** board tags the decoder missed, where their decoded neighbours say they must be: predicted by
+   a homography of the nearest found neighbours, re-placed by matching the tag's known pattern in a
+   locally rectified patch (strong fisheye distortion puts predictions a cell or more off), fitted with
+   the template until it settles, and kept only if its code then reads right (<= 3 wrong bits of 36, or
+   up to 15% while no other code in any rotation is as near: these positions are predicted, so a read may
+   be harder than the decoder's own limit). Tags found feed the next round's predictions; the best reads
+   go first. Measured on Kalibr's grazing TUM-VI views: right 32 -> 36 of 36, top 32 -> 36 of 36.
 5. **Explain**: every :class:`Detections` carries ``reason`` (why nothing / little was found, in plain
    words) and ``info`` (scale, polarity, preprocessing, counts per variant, estimated blur, timing).
+6. **Bound**: every buffer sized from corner coordinates has a hard cap (template-fit windows and
+   batches, edge profiles, model grids and blur, rectified patches, enlargement before decoding), and
+   degenerate hypotheses (non-finite or absurdly large corners, self-intersecting quads, slivers:
+   :func:`_sane_quads`) are dropped before anything is sized from them (``info["degenerate_dropped"]``;
+   :func:`refine_corners` returns them unrefined in ``info["degenerate"]``).
 
 Pixel convention: OpenCV's (centre of the top-left pixel is (0, 0)) in the full-resolution input.
 pupil-apriltags puts that centre at (0.5, 0.5), and OpenCV's own ``CORNER_REFINE_APRILTAG`` returns
@@ -68,6 +78,47 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".pgm", ".ppm", ".pn
 
 # Below this many pixels per tag cell the decoders rarely read a code.
 _MIN_PX_PER_CELL = 2.0
+
+# Hard bounds on every buffer whose size follows from corner coordinates. A tag hypothesis is only
+# worked on when _sane_quads() accepts it; past that, these caps hold whatever its corners say.
+_MIN_TAG_SIDE_PX = 2.0  # a shorter side cannot carry a code
+_MAX_TAG_WINDOW_PX = 160_000  # template-fit window of one tag (~400 px across; larger tags: edges alone)
+_MAX_TEMPLATE_BATCH_PX = 2_000_000  # pixels one template fit works on at once (measured ~0.4 GB resident)
+_MAX_PROFILE_HALF_PX = 24.0  # half-length of one edge-refinement intensity profile
+_MAX_BLUR_PX = 20.0  # blur sigma used to size profiles and model grids
+_MAX_DETECT_UPSCALE = 4  # enlargement of a small image before decoding
+_PATCH_PPC = 8  # locally rectified patch for predicted tags: pixels per tag cell ...
+_PATCH_MARGIN = 5  # ... and cells of search margin around the tag: (n + 10) * 8 px square, fixed
+
+
+def _sane_quads(quads: np.ndarray, size: tuple[int, int], shape: bool = True) -> np.ndarray:
+    """(N,) True where a quad can be a tag seen in an image of ``size`` = (w, h).
+
+    A sane quad has finite corners within the image (a quarter-image margin) and no side longer than the
+    image diagonal; with ``shape`` also every side at least ``_MIN_TAG_SIDE_PX``, convex (not
+    self-intersecting) and not a sliver (area at least 2% of its longest side squared). Anything else is a
+    degenerate hypothesis: it is dropped (decoder output, predictions) or left unrefined
+    (``refine_corners`` input), never used to size a buffer.
+    """
+    q = np.asarray(quads, dtype=np.float64).reshape(-1, 4, 2)
+    if len(q) == 0:
+        return np.zeros(0, bool)
+    w, h = float(size[0]), float(size[1])
+    finite = np.isfinite(q).all(axis=(1, 2))
+    q = np.where(np.isfinite(q), q, 0.0)
+    mx, my = 0.25 * w + 2.0, 0.25 * h + 2.0
+    inside = ((q[..., 0] >= -mx) & (q[..., 0] <= w - 1 + mx) & (q[..., 1] >= -my) & (q[..., 1] <= h - 1 + my)).all(1)
+    e = np.roll(q, -1, axis=1) - q
+    L = np.linalg.norm(e, axis=2)
+    ok = finite & inside & (L.max(axis=1) <= math.hypot(w, h))
+    if not shape:
+        return ok
+    e2 = np.roll(e, -1, axis=1)
+    cross = e[..., 0] * e2[..., 1] - e[..., 1] * e2[..., 0]
+    convex = (cross > 0).all(axis=1) | (cross < 0).all(axis=1)
+    area = 0.5 * np.abs((q[:, :, 0] * np.roll(q[:, :, 1], -1, axis=1) - np.roll(q[:, :, 0], -1, axis=1) * q[:, :, 1])
+                        .sum(axis=1))
+    return ok & (L.min(axis=1) >= _MIN_TAG_SIDE_PX) & convex & (area >= 0.02 * L.max(axis=1) ** 2)
 
 
 # =============================================================================================== result
@@ -478,6 +529,24 @@ def _side_samples(n: int, per_cell: int) -> tuple[np.ndarray, np.ndarray]:
     return u, pts
 
 
+_MAX_PROFILE_SAMPLES = 1_500_000  # intensity samples one edge pass takes at once (~20 arrays of them)
+
+
+def _refine_edges(gray: np.ndarray, corners: np.ndarray, depth: np.ndarray, n: int, gap_cells: float,
+                  sign: float, sigma: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """:func:`_refine_edges_once` on groups of tags whose profiles stay within ``_MAX_PROFILE_SAMPLES``
+    samples (all at once for any usual board); the blur estimate is the median of the groups'."""
+    reach = min(2.5 * sigma + 2.5, _MAX_PROFILE_HALF_PX)
+    per_tag = 4 * n * 5 * (2 * math.ceil(reach / 0.25) + 1)  # sides x profiles per side x samples, at most
+    step = max(1, _MAX_PROFILE_SAMPLES // per_tag)
+    if len(corners) <= step:
+        return _refine_edges_once(gray, corners, depth, n, gap_cells, sign, sigma)
+    parts = [_refine_edges_once(gray, corners[a:a + step], depth[a:a + step], n, gap_cells, sign, sigma)
+             for a in range(0, len(corners), step)]
+    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+            float(np.median([p[2] for p in parts])))
+
+
 def _refine_edges_once(gray: np.ndarray, corners: np.ndarray, depth: np.ndarray, n: int, gap_cells: float,
                        sign: float, sigma: float) -> tuple[np.ndarray, np.ndarray, float]:
     """One pass of edge-based refinement, vectorized over tags and sides.
@@ -516,7 +585,10 @@ def _refine_edges_once(gray: np.ndarray, corners: np.ndarray, depth: np.ndarray,
     end = (sigma + 0.5) / np.maximum(bit, 1e-9)  # near a corner the perpendicular side blurs in
     usable &= (ui > end[..., None]) & (ui < n - end[..., None])
     h0 = np.minimum(2.5 * sigma + 1.5, clean)  # first window: wide enough to catch a ~1.5 px error
-    reach = np.minimum(clean, h0 + 1.0)
+    # profiles never longer than 2 * _MAX_PROFILE_HALF_PX, whatever the blur or the tag's size
+    h0 = np.minimum(h0, _MAX_PROFILE_HALF_PX - 1.0)
+    reach = np.minimum(np.minimum(clean, h0 + 1.0), _MAX_PROFILE_HALF_PX)
+    usable &= h_fin <= reach
 
     step = 0.25
     ni, si, pi = np.nonzero(usable)
@@ -565,6 +637,7 @@ def _refine_edges_once(gray: np.ndarray, corners: np.ndarray, depth: np.ndarray,
             a = h_fin / sig_est
             shrink = 1 - 2 * a * math.exp(-a * a / 2) / (math.sqrt(2 * math.pi) * math.erf(a / math.sqrt(2)))
             sig_est = float(np.sqrt(max(v / max(shrink, 0.2), 0.01)))
+        sig_est = min(sig_est, _MAX_BLUR_PX) if math.isfinite(sig_est) else sigma
 
     # Per side: edge offset d(t) along the side, t in [0, 1]; a straight line, outliers dropped twice.
     # (Parabolas, to follow lens distortion, measured no better here: 0.071 against 0.066 px RMS on the
@@ -621,8 +694,11 @@ def _refine_subpix(gray: np.ndarray, corners: np.ndarray, n: int) -> np.ndarray:
     out = corners.copy()
     bit = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2).min(axis=1) / n
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 0.001)
+    h, w = g.shape
     for i, q in enumerate(corners):
-        win = int(np.clip(round(0.4 * bit[i]), 2, 15))
+        win = int(np.clip(round(0.4 * bit[i]), 2, 15)) if np.isfinite(bit[i]) else 2
+        if not (np.isfinite(q).all() and (q >= 0).all() and (q[:, 0] <= w - 1).all() and (q[:, 1] <= h - 1).all()):
+            continue  # cornerSubPix refuses corners outside the image
         pts = q.astype(np.float32).reshape(-1, 1, 2).copy()
         cv2.cornerSubPix(g, pts, (win, win), (-1, -1), crit)
         out[i] = pts.reshape(4, 2)
@@ -738,23 +814,86 @@ def _refine_template(gray: np.ndarray, corners: np.ndarray, cells: np.ndarray, g
     and tilt, contrast, blur. Every edge of the code contributes, so the fit stays accurate on small
     (2–4 px per cell), blurred tags where the border alone has few clean profiles.
 
+    Memory is bounded whatever the corners say: degenerate quads (:func:`_sane_quads`) and tags whose window
+    exceeds ``_MAX_TAG_WINDOW_PX`` are not fitted (``ok`` False), the model grid has at most 20 samples per
+    cell, blur widths are clipped to the grid, and tags are fitted in batches of at most
+    ``_MAX_TEMPLATE_BATCH_PX`` pixels.
+
     Returns (corners (T, 4, 2), centres (T, 2) = the model's tag centre, ok (T,), blur sigma px (T,)).
     """
     T, n = len(corners), cells.shape[1]
-    h_img, w_img = gray.shape
+    sigma = float(np.clip(sigma, 0.2, _MAX_BLUR_PX)) if math.isfinite(sigma) else 1.0
+    out = (corners.copy(), _centres(corners), np.zeros(T, bool), np.full(T, sigma))
+    if T == 0:
+        return out
+    g_out = float(np.clip(0.5 * gap_cells, 0.25, 1.0))  # quiet zone outside the tag used, in cells
+    win = _template_windows(corners, n, g_out, (gray.shape[1], gray.shape[0]))
+    for batch in _template_batches(win):
+        res = _refine_template_batch(gray, corners[batch], cells[batch], gap_cells, sigma, win[batch], iterations)
+        for o, r in zip(out, res, strict=True):
+            o[batch] = r
+    return out
+
+
+def _template_windows(corners: np.ndarray, n: int, g_out: float, size: tuple[int, int]) -> np.ndarray:
+    """(T, 4) int pixel windows x0, y0, x1, y1 (inclusive) the template fit reads per tag; all -1 where it
+    reads none: a degenerate quad, a window off the image, or one over ``_MAX_TAG_WINDOW_PX`` (a tag larger
+    than ~400 px across is refined well by its edges alone). Bounds are clipped in floating point before any
+    integer conversion, so huge or non-finite corners cannot overflow into a large window."""
+    T = len(corners)
+    w_img, h_img = size
+    out = np.full((T, 4), -1, np.int64)
+    sane = _sane_quads(corners, size)
+    if not sane.any():
+        return out
+    ring = np.array([[-g_out, -g_out], [n + g_out, -g_out], [n + g_out, n + g_out], [-g_out, n + g_out]])
+    H = _homographies_from_corners(corners[sane], n)
+    hom = np.concatenate([ring, np.ones((4, 1))], axis=1)
+    r = np.einsum("tij,cj->tci", H, hom)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = r[..., :2] / r[..., 2:]
+    ok = np.isfinite(r).all(axis=(1, 2)) & (np.abs(r) < 1e7).all(axis=(1, 2))
+    r = np.where(np.isfinite(r), r, 0.0)
+    lo = np.clip(np.floor(r.min(axis=1)), 0, [w_img, h_img])
+    hi = np.clip(np.ceil(r.max(axis=1)), -1, [w_img - 1, h_img - 1])
+    area = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0) * np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)
+    ok &= (hi >= lo).all(axis=1) & (area <= _MAX_TAG_WINDOW_PX)
+    idx = np.nonzero(sane)[0][ok]
+    out[idx] = np.concatenate([lo[ok], hi[ok]], axis=1).astype(np.int64)
+    return out
+
+
+def _template_batches(win: np.ndarray, budget: int | None = None) -> list[np.ndarray]:
+    """Tags with a window, grouped in order so that no group reads more than ``budget`` pixels (default
+    ``_MAX_TEMPLATE_BATCH_PX``; a single window is at most ``_MAX_TAG_WINDOW_PX``)."""
+    budget = _MAX_TEMPLATE_BATCH_PX if budget is None else int(budget)
+    area = np.where(win[:, 0] >= 0, (win[:, 2] - win[:, 0] + 1) * (win[:, 3] - win[:, 1] + 1), 0)
+    batches: list[np.ndarray] = []
+    cur: list[int] = []
+    total = 0
+    for k in np.nonzero(area > 0)[0]:
+        if cur and total + area[k] > budget:
+            batches.append(np.array(cur))
+            cur, total = [], 0
+        cur.append(int(k))
+        total += int(area[k])
+    if cur:
+        batches.append(np.array(cur))
+    return batches
+
+
+def _refine_template_batch(gray: np.ndarray, corners: np.ndarray, cells: np.ndarray, gap_cells: float,
+                           sigma: float, win: np.ndarray, iterations: int
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_refine_template` on tags that all have a window ``win`` (T, 4) within the pixel budget."""
+    T, n = len(corners), cells.shape[1]
     half = n / 2.0
     g_out = float(np.clip(0.5 * gap_cells, 0.25, 1.0))  # quiet zone outside the tag used, in cells
     H = _homographies_from_corners(corners, n)
     bit = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2).min(axis=1) / n
-    ring = np.array([[-g_out, -g_out], [n + g_out, -g_out], [n + g_out, n + g_out], [-g_out, n + g_out]])
     xs_l, ys_l, tag_l = [], [], []
     for k in range(T):
-        r = cv2.perspectiveTransform(ring[None], H[k])[0]
-        x0, y0 = np.maximum(np.floor(r.min(axis=0)).astype(int), 0)
-        x1, y1 = np.minimum(np.ceil(r.max(axis=0)).astype(int), [w_img - 1, h_img - 1])
-        # (a tag larger than ~400 px across is refined well by its edges alone; skip it here)
-        if x1 < x0 or y1 < y0 or (x1 - x0 + 1) * (y1 - y0 + 1) > 160_000:
-            continue
+        x0, y0, x1, y1 = (int(v) for v in win[k])
         yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
         xs_l.append(xx.ravel())
         ys_l.append(yy.ravel())
@@ -770,8 +909,9 @@ def _refine_template(gray: np.ndarray, corners: np.ndarray, cells: np.ndarray, g
     cnt0 = np.maximum(np.bincount(tag_of, minlength=T), 1)
     gu_t = np.bincount(tag_of, gu, T) / cnt0  # cells per pixel along u, per tag
     gv_t = np.bincount(tag_of, gv, T) / cnt0
-    sig_cells = max(0.05, float(sigma * min(gu_t.min(), gv_t.min())))
-    R = int(np.clip(math.ceil(2.5 / sig_cells), 4, 20))
+    g_min = float(min(gu_t.min(), gv_t.min()))
+    sig_cells = max(0.05, sigma * g_min) if math.isfinite(g_min) and g_min > 0 else 0.05
+    R = int(np.clip(math.ceil(2.5 / sig_cells), 4, 20))  # model grid: (n + 4) * R <= 280 samples across
     model = _TagModel(cells, R, margin=2)
     # keep pixels the blurred pattern can reach (its edges), with room for the initial error
     s_sel = 1.5 * sigma + 1.0
@@ -969,22 +1109,36 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, ids: np.ndarray, board
     info: dict[str, Any] = {"methods": {}, "unrefined": []}
     if N == 0 or method == "none":
         return corners.copy(), _centres(corners), info
+    sane = _sane_quads(corners, (gray.shape[1], gray.shape[0]))
+    if not sane.all():
+        # degenerate hypotheses (non-finite, absurdly large, self-intersecting) are returned as given and
+        # listed; no window, profile or model is ever sized from their corners
+        out, ctr = corners.copy(), np.full((N, 2), np.nan)
+        if sane.any():
+            out[sane], ctr[sane], info = refine_corners(gray, corners[sane], ids[sane], board, method=method,
+                                                        dark_tags=dark_tags, sigma_px=sigma_px,
+                                                        template_below=template_below)
+        with np.errstate(invalid="ignore"):
+            ctr[~sane] = _centres(corners[~sane])
+        info["unrefined"] = sorted([*info.get("unrefined", []), *ids[~sane].tolist()])
+        info["degenerate"] = ids[~sane].tolist()
+        return out, ctr, info
     if method == "subpix":
         out = _refine_subpix(gray, corners, n)
         info["methods"] = {"subpix": N}
         return out, _centres(out), info
     gap_cells = board.tag_spacing_m / board.tag_size_m * n if board.tag_spacing_m > 0 else 1.0
-    sigma = float(sigma_px)
+    sigma = float(np.clip(sigma_px, 0.2, _MAX_BLUR_PX)) if math.isfinite(sigma_px) else 1.0
     cur = corners.copy()
     ok_e = np.zeros(N, bool)
     if method in ("auto", "edges"):
         depth = np.stack([_black_depth(_tag_cells(board.family, board.border_bits, int(i))) for i in ids])
         sign = 1.0 if dark_tags else -1.0
-        cur, ok_e, sigma = _refine_edges_once(gray, cur, depth, n, gap_cells, sign, sigma)
+        cur, ok_e, sigma = _refine_edges(gray, cur, depth, n, gap_cells, sign, sigma)
         # a second pass re-samples around tags that moved (their profiles were laid out on the old sides)
         again = ~ok_e | (np.linalg.norm(cur - corners, axis=2).max(axis=1) > 0.2)
         if again.any():
-            c2, ok2, _ = _refine_edges_once(gray, cur[again], depth[again], n, gap_cells, sign, sigma)
+            c2, ok2, _ = _refine_edges(gray, cur[again], depth[again], n, gap_cells, sign, sigma)
             cur[again], ok_e[again] = c2, ok2
     centres = _centres(cur)
     bit = np.linalg.norm(np.roll(cur, -1, axis=1) - cur, axis=2).min(axis=1) / n
@@ -1038,7 +1192,9 @@ def _detect_scale(size: tuple[int, int], max_detect_px: int, min_detect_px: int)
     if m > max_detect_px:
         return max_detect_px / m
     if m < min_detect_px:
-        return float(min(4, math.ceil(min_detect_px / m)))
+        # never enlarged beyond max_detect_px (whatever min_detect_px asks for), nor more than 4x
+        up = min(_MAX_DETECT_UPSCALE, math.ceil(min_detect_px / m), max(1, int(max_detect_px // m)))
+        return float(max(1, up))
     return 1.0
 
 
@@ -1052,6 +1208,7 @@ class _Found:
     foreign: set[int] = field(default_factory=set)
     rejected: list[np.ndarray] = field(default_factory=list)  # full-res quads
     counts: dict[str, int] = field(default_factory=dict)
+    degenerate: int = 0  # decoded quads dropped as degenerate (see _sane_quads)
 
     def add(self, tag_id: int, quad: np.ndarray, scale: float) -> None:
         side = np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1).mean()
@@ -1142,13 +1299,14 @@ def _resolve_duplicates(ids: np.ndarray, corners: np.ndarray, board: Board) -> n
 
 
 def _code_agreement(gray: np.ndarray, corners: np.ndarray, cells: np.ndarray, dark_tags: bool, border: int
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """How well the image inside each quad matches its expected cell pattern: a decode with a known id.
 
     Samples the inner half of every cell (3×3 points) and splits cells at the midpoint between the
     expected black and white groups. Returns (fraction of code bits read right (T,), fraction of border
-    cells read black (T,), separation d' of the two groups (T,)). With tag36h11 (minimum Hamming distance
-    11) ≤ 3 wrong bits of 36 cannot be another code, and clutter reads ~50%.
+    cells read black (T,), separation d' of the two groups (T,), the code bits read (T, m, m) bool, True =
+    black). With tag36h11 (minimum Hamming distance 11) ≤ 3 wrong bits of 36 cannot be another code, and
+    clutter reads ~50%.
     """
     T, n = len(corners), cells.shape[1]
     off = (np.arange(3) - 1) * 0.25
@@ -1159,6 +1317,7 @@ def _code_agreement(gray: np.ndarray, corners: np.ndarray, cells: np.ndarray, da
     inner = np.zeros((n, n), bool)
     inner[border:n - border, border:n - border] = True
     code, ring, sep = np.zeros(T), np.zeros(T), np.zeros(T)
+    bits = np.zeros((T, n - 2 * border, n - 2 * border), bool)
     for k in range(T):
         pts = cv2.perspectiveTransform(src, Hs[k])[0]
         val = _bilinear(gray, pts[:, 0], pts[:, 1]).reshape(n, 3, n, 3).mean(axis=(1, 3))
@@ -1173,20 +1332,149 @@ def _code_agreement(gray: np.ndarray, corners: np.ndarray, cells: np.ndarray, da
         ring[k] = np.mean(read[~inner])
         pooled = math.sqrt(0.5 * (blk.var() + wht.var())) + 1e-9
         sep[k] = (wht.mean() - blk.mean()) / pooled
-    return code, ring, sep
+        bits[k] = read[border:n - border, border:n - border]
+    return code, ring, sep, bits
+
+
+@functools.lru_cache(maxsize=8)
+def _code_book(family: str) -> np.ndarray:
+    """Every code of a family in its four rotations: (K, 4, m * m) bool, True = black."""
+    d = _aruco_dictionary(family)
+    m = int(d.markerSize)
+    out = np.zeros((d.bytesList.shape[0], 4, m * m), bool)
+    for i in range(d.bytesList.shape[0]):
+        c = cv2.aruco.generateImageMarker(d, i, m + 2, borderBits=1)[1:-1, 1:-1] < 128
+        for r in range(4):
+            out[i, r] = np.rot90(c, r).reshape(-1)
+    return out
+
+
+def _nearest_other_code(bits: np.ndarray, family: str, tag_id: int) -> int:
+    """Hamming distance from bits read (m, m) to the nearest code that is not ``tag_id`` upright: every other
+    id in any rotation, and ``tag_id`` itself rotated."""
+    book = _code_book(family)
+    dist = (book != bits.reshape(1, 1, -1)).sum(axis=2)
+    dist[tag_id, 0] = bits.size + 1
+    return int(dist.min())
+
+
+def _rectified_patch(gray: np.ndarray, quad: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The image around a tag hypothesis warped into that tag's own cell frame, float32.
+
+    Patch pixel ``i`` (centre) is cell coordinate ``(i + 0.5) / _PATCH_PPC - _PATCH_MARGIN``; the patch is
+    ``(n + 2 * _PATCH_MARGIN) * _PATCH_PPC`` pixels square, whatever the quad's size or position (a huge or
+    far-off hypothesis cannot make it larger). Returns ``(patch, H patch px -> image px)``, or None for a
+    degenerate quad.
+    """
+    if not _sane_quads(quad[None], (gray.shape[1], gray.shape[0]))[0]:
+        return None
+    ppc, m = _PATCH_PPC, _PATCH_MARGIN
+    side = (n + 2 * m) * ppc
+    Hq = _homographies_from_corners(quad[None], n)[0]
+    A = np.array([[1.0 / ppc, 0, 0.5 / ppc - m], [0, 1.0 / ppc, 0.5 / ppc - m], [0, 0, 1]])
+    Hp = Hq @ A
+    if not np.isfinite(Hp).all():
+        return None
+    src = gray if gray.dtype in (np.uint8, np.uint16, np.float32) else gray.astype(np.float32)
+    patch = cv2.warpPerspective(src, Hp, (side, side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_REPLICATE)
+    return patch.astype(np.float32), Hp
+
+
+@functools.lru_cache(maxsize=256)
+def _pattern_template(family: str, border_bits: int, tag_id: int, px: int, blur: float, dark: bool
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """A tag's pattern with a one-cell quiet ring, ``px`` square, blurred; and the match mask, which leaves out
+    the ring's corner cells (Kalibr grids put black squares there)."""
+    cells = _tag_cells(family, border_bits, tag_id)
+    n = cells.shape[0]
+    ind = np.zeros((n + 2, n + 2), np.float32)
+    ind[1:-1, 1:-1] = cells
+    big = np.kron(ind, np.ones((16, 16), np.float32))
+    t = cv2.resize(big, (px, px), interpolation=cv2.INTER_AREA)
+    t = 1.0 - t if dark else t
+    if blur > 0.3:
+        t = cv2.GaussianBlur(t, (0, 0), blur, borderType=cv2.BORDER_REPLICATE)
+    mask = np.ones((px, px), np.float32)
+    c = int(round(px / (n + 2)))
+    for sl_y in (slice(0, c), slice(px - c, px)):
+        for sl_x in (slice(0, c), slice(px - c, px)):
+            mask[sl_y, sl_x] = 0.0
+    return t, mask
+
+
+def _align_predicted(gray: np.ndarray, quads: np.ndarray, board: Board, ids: Sequence[int], dark_tags: bool,
+                     blur_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Re-place predicted tags by finding their known pattern in a locally rectified patch.
+
+    A prediction from neighbours can be off by a cell or more where lens distortion is strong (the edge of
+    a fisheye view), and the template fit then settles one cell off, where most of the 2-cell border still
+    overlaps. Each prediction's neighbourhood is warped into the predicted tag's own cell frame
+    (:func:`_rectified_patch`, fixed size), where the tag is close to square and upright; its expected
+    pattern is matched there by normalised cross-correlation over shifts of up to ~4 cells and sizes
+    0.8–1.25x; the best placement is mapped back to the image. Returns (quads (T, 4, 2), match score (T,),
+    -1 where no patch could be made; the input quad is kept there).
+    """
+    n = _n_cells(board)
+    ppc = _PATCH_PPC
+    out = np.array(quads, dtype=np.float64, copy=True).reshape(-1, 4, 2)
+    score = np.full(len(out), -1.0)
+    for k, (q, tag_id) in enumerate(zip(out.copy(), ids, strict=True)):
+        made = _rectified_patch(gray, q, n)
+        if made is None:
+            continue
+        patch, Hp = made
+        bit = float(np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1).min()) / n
+        blur = float(np.clip(blur_px * ppc / max(bit, 1e-3), 0.0, ppc))
+        best = (-2.0, 0.0, 0.0, 1.0)
+        for s in (0.8, 0.9, 1.0, 1.12, 1.25):
+            px = int(round((n + 2) * ppc * s))
+            if px >= patch.shape[0] - 2:
+                continue
+            tmpl, mask = _pattern_template(board.family, board.border_bits, int(tag_id), px, round(blur * s, 1),
+                                           dark_tags)
+            res = np.nan_to_num(cv2.matchTemplate(patch, tmpl, cv2.TM_CCOEFF_NORMED, mask=mask), nan=-1.0,
+                                posinf=-1.0, neginf=-1.0)
+            j, i = np.unravel_index(int(np.argmax(res)), res.shape)
+            v = float(res[j, i])
+            if v <= best[0]:
+                continue
+            dx = dy = 0.0  # sub-pixel peak (parabola through the neighbours)
+            if 0 < i < res.shape[1] - 1:
+                a, b, c = res[j, i - 1], v, res[j, i + 1]
+                dx = float(np.clip(0.5 * (a - c) / (a - 2 * b + c), -0.5, 0.5)) if a - 2 * b + c < 0 else 0.0
+            if 0 < j < res.shape[0] - 1:
+                a, b, c = res[j - 1, i], v, res[j + 1, i]
+                dy = float(np.clip(0.5 * (a - c) / (a - 2 * b + c), -0.5, 0.5)) if a - 2 * b + c < 0 else 0.0
+            best = (v, i + dx, j + dy, px / ((n + 2) * ppc))
+        v, x, y, s_eff = best
+        if v <= -1.0:
+            continue
+        # template pixel a lies on patch pixel x + a; the tag's outer corner is one ring cell in
+        e0 = np.array([x + ppc * s_eff, y + ppc * s_eff])
+        sq = e0[None] + n * ppc * s_eff * np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64)
+        pts = np.concatenate([sq - 0.5, np.ones((4, 1))], axis=1) @ Hp.T  # patch edge coords -> centres -> image
+        new = pts[:, :2] / pts[:, 2:]
+        if _sane_quads(new[None], (gray.shape[1], gray.shape[0]))[0]:
+            out[k], score[k] = new, v
+    return out, score
 
 
 def _recover_missing(gray: np.ndarray, board: Board, ids: np.ndarray, corners: np.ndarray, dark_tags: bool,
-                     sigma: float, size: tuple[int, int], rejected: Sequence[np.ndarray] = (), rounds: int = 4
+                     sigma: float, size: tuple[int, int], rejected: Sequence[np.ndarray] = (), rounds: int = 6
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Find board tags the decoder missed where the found neighbours say they must be.
 
-    Each missing tag is predicted by a homography fitted to its found neighbours (so lens distortion
-    matters little); a square the decoder saw but could not read (``rejected``) near the prediction is a
-    better start when there is one. The quad is fitted with the whole-tag template and accepted only if
-    the image then reads as the expected code (>= 90% of its bits and of its border, well separated).
-    Returns (ids,
-    corners, centres) of the recovered tags.
+    Each missing tag is predicted by a homography fitted to its found neighbours only (the 3x3 block of
+    grid positions around it, else 5x5: local, so lens distortion matters little); a square the decoder
+    saw but could not read (``rejected``) near the prediction is a better start when there is one. The
+    prediction is then re-placed by matching the tag's known pattern in a locally rectified patch
+    (:func:`_align_predicted`), fitted with the whole-tag template (again from where each fit got to, until
+    the corners settle), and accepted only if the image then reads as the expected code: >= 90% of its bits
+    and of its border, well separated, or up to 15% of the bits wrong while the read stays less than half-way
+    to every other code in any rotation. Tags recovered in one round are neighbours in the next (while some
+    read almost perfectly, only those are taken), and a tag that failed is tried again once new neighbours
+    predict it. Returns (ids, corners, centres) of the recovered tags.
     """
     rej = np.asarray(rejected, dtype=np.float64).reshape(-1, 4, 2)
     rej_c = rej.mean(axis=1)
@@ -1197,30 +1485,32 @@ def _recover_missing(gray: np.ndarray, board: Board, ids: np.ndarray, corners: n
     out_ids: list[int] = []
     out_c: list[np.ndarray] = []
     out_ctr: list[np.ndarray] = []
-    tried: set[int] = set()
+    tried: dict[int, set[int]] = {}  # tag -> the neighbours that predicted it when it last failed
     w, h = size
-    for _ in range(rounds):
+    for rnd in range(rounds):
         cand, preds = [], []
         for m in board.tag_ids:
             m = int(m)
-            if m in known or m in tried:
+            if m in known:
                 continue
             r0, c0 = rc[m]
             nb = [i for i in known if max(abs(rc[i][0] - r0), abs(rc[i][1] - c0)) <= 1]
             if len(nb) < 2:  # e.g. a corner of the board: reach one cell further
                 nb = [i for i in known if max(abs(rc[i][0] - r0), abs(rc[i][1] - c0)) <= 2]
-            if len(nb) < 2:
-                continue
+            if len(nb) < 2 or (m in tried and set(nb) <= tried[m]):
+                continue  # too few neighbours, or none new since this tag last failed
             obj = board.tag_points(nb)[:, :4, :2].reshape(-1, 2)
             Hm, _ = cv2.findHomography(obj, np.array([known[i] for i in nb]).reshape(-1, 2), 0)
-            if Hm is None:
+            if Hm is None or not np.isfinite(Hm).all():
                 continue
             q = cv2.perspectiveTransform(board.tag_points([m])[:, :4, :2].reshape(1, -1, 2), Hm)[0]
+            if not _sane_quads(q[None], size)[0]:
+                continue
             sides = np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)
             nb_side = float(np.median([np.linalg.norm(known[i] - np.roll(known[i], -1, axis=0), axis=1)
                                        for i in nb]))
             cell = sides.min() / n
-            if (not np.isfinite(q).all() or cell < _MIN_PX_PER_CELL or sides.max() > 2 * nb_side
+            if (cell < _MIN_PX_PER_CELL or sides.max() > 2 * nb_side
                     or sides.min() < 0.5 * nb_side or not cv2.isContourConvex(q.astype(np.float32))):
                 continue
             if not ((q[:, 0] > cell) & (q[:, 0] < w - 1 - cell) & (q[:, 1] > cell) & (q[:, 1] < h - 1 - cell)).all():
@@ -1238,14 +1528,42 @@ def _recover_missing(gray: np.ndarray, board: Board, ids: np.ndarray, corners: n
                     q = best_q
             cand.append(m)
             preds.append(q)
+            tried[m] = set(nb)
         if not cand:
             break
-        tried.update(cand)
         cells = np.stack([_tag_cells(board.family, board.border_bits, i) for i in cand])
-        pq = np.array(preds)
-        ct, cc, ok, _ = _refine_template(gray, pq, cells, gap_cells, max(1.5 * sigma, 1.0))
-        code, ring, sep = _code_agreement(gray, ct, cells, dark_tags, board.border_bits)
+        blur = max(1.5 * sigma, 1.0)
+        pq, _ = _align_predicted(gray, np.array(preds), board, cand, dark_tags, sigma)
+        ct, cc, ok, _ = _refine_template(gray, pq, cells, gap_cells, blur)
+        # A fit reads only the pixels near its starting edges, so from a prediction a few px off it stops
+        # part-way; fit again from where it got to until the corners settle (seen: 4 px -> 0.6 px).
+        active = ok.copy()
+        for _ in range(4):
+            if not active.any():
+                break
+            idx = np.nonzero(active)[0]
+            ct2, cc2, ok2, _ = _refine_template(gray, ct[idx], cells[idx], gap_cells, blur)
+            moved = np.linalg.norm(ct2 - ct[idx], axis=2).max(axis=1)
+            ct[idx[ok2]], cc[idx[ok2]] = ct2[ok2], cc2[ok2]
+            active[idx] = ok2 & (moved > 0.05)
+        code, ring, sep, bits = _code_agreement(gray, ct, cells, dark_tags, board.border_bits)
+        n_bits = bits[0].size
+        wrong = np.rint((1.0 - code) * n_bits).astype(int)
         good = ok & (code >= 0.9) & (ring >= 0.9) & (sep >= 2.5)
+        # The neighbours put this tag here, so a read may have a couple more wrong bits than the decoder's
+        # own limit (small, foreshortened cells blur out) if it stays unambiguous: within 15% of the
+        # expected code and less than half-way to the nearest other code in any rotation (for tag36h11,
+        # minimum distance 11: at most 5 wrong of 36, which no other code can explain as well).
+        for k in np.nonzero(ok & ~good & (ring >= 0.9) & (sep >= 2.5) & (wrong <= 0.15 * n_bits))[0]:
+            good[k] = 2 * wrong[k] < _nearest_other_code(bits[k], board.family, cand[k])
+        # best evidence first: while some tags read (almost) perfectly, take only those; the others are
+        # predicted again from them in the next round (a poor prediction can fit a sheared quad that
+        # still reads 33 of 36 bits)
+        strong = good & (code >= 0.97) & (ring >= 0.97) & (sep >= 4.0)
+        if strong.any() and rnd < rounds - 1:
+            for k in np.nonzero(good & ~strong)[0]:
+                tried.pop(cand[k], None)  # deferred, not failed: predicted again next round
+            good = strong
         for k in np.nonzero(good)[0]:
             known[cand[k]] = ct[k]
             out_ids.append(cand[k])
@@ -1344,8 +1662,8 @@ def detect(image: np.ndarray, board: Board, *, camera: str = "auto", backend: st
         keep_duplicates: keep every instance of an id seen more than once (default: keep the instances
             consistent with the main board).
         recover: look for board tags the decoder missed where their decoded neighbours say they must be;
-            each is fitted with its whole-tag template and kept only if its code then matches
-            (``info["recovered"]`` lists them).
+            each is re-placed by a pattern match in a locally rectified patch, fitted with its whole-tag
+            template and kept only if its code then matches (``info["recovered"]`` lists them).
         path: recorded in the result.
         debug_dir: write ``<name>.detect.png``: the preprocessed image the decoder saw, with detections
             (green), rejected candidates (red) and a summary line.
@@ -1402,14 +1720,18 @@ def detect(image: np.ndarray, board: Board, *, camera: str = "auto", backend: st
         raw = _decode(u8, board, backend, refine)
         f = found[pol]
         full = _to_full(raw.corners, raw.size, size)
+        sane = _sane_quads(full, size)
         n_ok = 0
-        for i, q in zip(raw.ids, full, strict=True):
-            if int(i) in allowed:
+        for i, q, ok in zip(raw.ids, full, sane, strict=True):
+            if not ok:  # a degenerate hypothesis (non-finite, absurd size, self-intersecting): never used
+                f.degenerate += 1
+            elif int(i) in allowed:
                 f.add(int(i), q, scale)
                 n_ok += 1
             else:
                 f.foreign.add(int(i))
-        f.rejected.extend(_to_full(raw.rejected, raw.size, size))
+        rej = _to_full(raw.rejected, raw.size, size)
+        f.rejected.extend(rej[_sane_quads(rej, size, shape=False)])  # tiny ones tell "too small"
         f.counts[f"{pol}{'+flat' if flat else ''}@{scale:.3g}"] = n_ok
 
     # RGB tries the inverted polarity only when the normal one finds nothing
@@ -1490,6 +1812,12 @@ def detect(image: np.ndarray, board: Board, *, camera: str = "auto", backend: st
             order = np.argsort(ids, kind="stable")
             ids, quads, ctrs = ids[order], quads[order], ctrs[order]
 
+    # last guard: nothing degenerate leaves detect(), whatever a refinement or a prediction produced
+    sane = _sane_quads(quads, size) & np.isfinite(ctrs).all(axis=1)
+    n_degenerate = f.degenerate + int((~sane).sum())
+    if n_degenerate:
+        info["degenerate_dropped"] = n_degenerate
+        ids, quads, ctrs = ids[sane], quads[sane], ctrs[sane]
     if len(ids):
         # pixels per tag cell (shortest side): small tags carry larger corner errors; weight by it if needed
         info["cell_px"] = np.round(np.linalg.norm(quads - np.roll(quads, -1, axis=1), axis=2).min(axis=1)

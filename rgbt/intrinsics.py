@@ -442,17 +442,33 @@ def _fit_pinhole(views: list[_View], size: tuple[int, int], model: str, start: _
 _FISHEYE_FLAGS = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
 
 
-def _fisheye_calibrate(views: list[_View], size: tuple[int, int], K: np.ndarray | None, D: np.ndarray | None) -> _Fit:
-    obj, img = _obj_img(views)
-    flags = _FISHEYE_FLAGS
-    K0, D0 = np.eye(3), np.zeros(4)
-    if K is not None:
-        flags |= cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
-        K0, D0 = K.copy(), (np.zeros(4) if D is None else D.reshape(-1)[:4].copy())
-    rms, K1, D1, rvecs, tvecs = cv2.fisheye.calibrate(obj, img, size, K0, D0, flags=flags,
+def _fisheye_once(obj: list[np.ndarray], img: list[np.ndarray], size: tuple[int, int], K0: np.ndarray,
+                  D0: np.ndarray, flags: int) -> _Fit:
+    rms, K1, D1, rvecs, tvecs = cv2.fisheye.calibrate(obj, img, size, K0.copy(), D0.copy(), flags=flags,
                                                       criteria=_CRITERIA_FISHEYE)
     return _Fit(K1, D1.reshape(-1), [np.asarray(r).reshape(3) for r in rvecs],
                 [np.asarray(t).reshape(3) for t in tvecs], float(rms))
+
+
+def _fisheye_calibrate(views: list[_View], size: tuple[int, int], K: np.ndarray | None, D: np.ndarray | None) -> _Fit:
+    obj, img = _obj_img(views)
+    if K is None:
+        return _fisheye_once(obj, img, size, np.eye(3), np.zeros(4), _FISHEYE_FLAGS)
+    D0 = np.zeros(4) if D is None else D.reshape(-1)[:4].copy()
+    guess = _FISHEYE_FLAGS | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
+    # In stages: from a pinhole guess with all four coefficients free, OpenCV's fisheye solver can run
+    # away (fx -> 1e5 on real TUM-VI grids); k1 alone first, then everything from there.
+    fixed = cv2.fisheye.CALIB_FIX_K2 | cv2.fisheye.CALIB_FIX_K3 | cv2.fisheye.CALIB_FIX_K4
+    stage = _fisheye_once(obj, img, size, K, np.array([D0[0], 0.0, 0.0, 0.0]), guess | fixed)
+    try:
+        full = _fisheye_once(obj, img, size, stage.K, stage.D, guess)
+    except cv2.error:
+        return stage
+    f0 = stage.K[0, 0]
+    if not (np.all(np.isfinite(full.K)) and np.all(np.isfinite(full.D)) and 0.5 * f0 < full.K[0, 0] < 2 * f0
+            and full.rms <= stage.rms * 1.001):
+        return stage
+    return full
 
 
 def _cv_message(err: Exception) -> str:

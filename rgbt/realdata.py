@@ -25,7 +25,7 @@ import numpy as np
 
 from rgbt.board import Board, load_board
 
-__all__ = ["SETS", "Row", "default_data_dir", "validate", "format_table", "board_for"]
+__all__ = ["SETS", "Row", "default_data_dir", "validate", "format_table", "board_for", "boards_for"]
 
 SETS = (
     "aprilgrid_rs_tag36h11",
@@ -37,6 +37,13 @@ SETS = (
 
 # Expected tag counts (aprilgrid-rs tests/test_detector.rs).
 APRILGRID_EXPECTED = {"iphone": 66, "EuRoC": 36, "TUM_VI": 36, "right": 36, "r45": 36, "top": 36, "two_boards": 72}
+
+# two_boards.png shows two separate 6 x 6 Kalibr grids side by side, read off the image (every id decoded
+# once, cv2.aruco, 2-bit border): the left one carries ids 0-35, the right one 36-71, each laid out like
+# aprilgrid_6x6.json (tag 0 / 36 at the bottom-left, rows of 6, spacing 0.30 of the tag: measured 0.31 and
+# 0.30). Not one 12 x 6 grid: id 6 sits above id 0, and the gap between the grids is two pitches wide.
+# (SOURCE.txt's "ids 0..35 per board" does not match the image.)
+TWO_BOARDS_FIRST_IDS = (0, 36)
 
 
 @dataclass
@@ -60,7 +67,24 @@ def default_data_dir() -> Path:
 
 
 def board_for(set_name: str, data: Path | None = None, item: str = "") -> Board:
-    """The board of a real set, from its SOURCE.txt (and its own board file where it ships one)."""
+    """The board of a real set, from its SOURCE.txt (and its own board file where it ships one).
+
+    For an image with several boards (``two_boards``) this is the first; :func:`boards_for` gives all.
+    """
+    return boards_for(set_name, data, item)[0]
+
+
+def boards_for(set_name: str, data: Path | None = None, item: str = "") -> list[Board]:
+    """Every board in one image of a real set (one, except ``two_boards``: two 6 x 6 grids, ids 0-35 and
+    36-71, detected separately and their tags summed)."""
+    if set_name == "aprilgrid_rs_tag36h11" and item == "two_boards":
+        grid = _board_for(set_name, data, "")
+        return [replace(grid, first_id=fid, name=f"kalibr-aprilgrid-6x6-ids{fid}-{fid + 35}")
+                for fid in TWO_BOARDS_FIRST_IDS]
+    return [_board_for(set_name, data, item)]
+
+
+def _board_for(set_name: str, data: Path | None, item: str) -> Board:
     if set_name == "aprilgrid_rs_tag36h11":
         if item == "iphone":  # an 11 x 6 Kalibr AprilGrid shown on a monitor; size unknown, ids matter
             return Board(rows=6, cols=11, border_bits=2, tag_size_m=0.088, tag_spacing_m=0.0264,
@@ -147,13 +171,20 @@ def _check_aprilgrid(root: Path, progress: bool) -> list[Row]:
         if not p.is_file():
             rows.append(Row("aprilgrid", name, 0, "missing", ok=False, note=f"{p.name} not found"))
             continue
-        board = board_for("aprilgrid_rs_tag36h11", root.parent, name)
-        kw = {"keep_duplicates": True} if name == "two_boards" else {}
-        d = _detect(p, board, "auto", **kw)
-        dets[name] = d
-        _log(progress, f"  aprilgrid {name}: {len(d)} tags")
-        rows.append(Row("aprilgrid", name, 1, f"{len(d)} tags", reference=f"expected {expected}",
-                        ok=len(d) == expected, note=d.reason, values={"tags": len(d), "expected": expected}))
+        boards = boards_for("aprilgrid_rs_tag36h11", root.parent, name)
+        per = [_detect(p, board, "auto") for board in boards]  # one detection per board in the image
+        dets[name] = per[0]
+        n = sum(len(d) for d in per)
+        ids = sorted(int(i) for d in per for i in d.ids)
+        found = f"{n} tags"
+        if len(per) > 1:
+            found += f" ({' + '.join(str(len(d)) for d in per)} on {len(per)} boards)"
+        note = "; ".join(f"{b.name}: {d.reason}" if len(per) > 1 else d.reason for b, d in zip(boards, per, strict=True)
+                         if d.reason)
+        _log(progress, f"  aprilgrid {name}: {found}")
+        rows.append(Row("aprilgrid", name, 1, found, reference=f"expected {expected}", ok=n == expected, note=note,
+                        values={"tags": n, "expected": expected, "ids": ids,
+                                "time_s": round(sum(float(d.info.get("time_s", 0.0)) for d in per), 3)}))
     # Kalibr's id layout, measured: one homography board -> image per grid, per id order.
     board = board_for("aprilgrid_rs_tag36h11", root.parent)
     res = {}

@@ -395,6 +395,219 @@ def test_missed_tags_are_recovered_from_their_neighbours(monkeypatch):
     assert 6 not in d2.ids.tolist() and 13 in d2.info["recovered"]
 
 
+def test_a_prediction_a_cell_off_is_replaced_by_the_pattern_match():
+    """Near a fisheye's rim a neighbours' prediction can be a cell or more off (the template fit then settles
+    one cell off, where the 2-cell border still overlaps): matching the known pattern in the locally
+    rectified patch puts it back."""
+    kal = Board(rows=3, cols=4, tag_size_m=0.088, tag_spacing_m=0.0264, border_bits=2, id_order="right_to_left")
+    size = (800, 600)
+    img, truth = render(kal, board_homography(kal, size, 800, 0.8, rx=35, ry=-20), size, blur=0.9, noise=1.0)
+    k = 5
+    q_true = truth[k, :4]
+    n = detmod._n_cells(kal)
+    Hq = detmod._homographies_from_corners(q_true[None], n)[0]
+    # 1.3 cells to the right, 0.8 cell down, 10% too small: in the tag's own frame
+    c = np.array([[0, 0], [n, 0], [n, n], [0, n]], float) * 0.9 + [1.3 + 0.5, 0.8 + 0.5]
+    off = cv2.perspectiveTransform(c[None], Hq)[0]
+    assert np.abs(off - q_true).max() > 8
+    al, score = detmod._align_predicted(img, off[None], kal, [int(kal.tag_ids[k])], True, 0.9)
+    assert score[0] > 0.8 and np.abs(al[0] - q_true).max() < 1.0
+    # the patch is the same size whatever the quad: a huge or degenerate one gets none
+    patch, _ = detmod._rectified_patch(img, off, n)
+    assert patch.shape == ((n + 2 * detmod._PATCH_MARGIN) * detmod._PATCH_PPC,) * 2
+    assert detmod._rectified_patch(img, off * 1e6, n) is None
+    assert detmod._rectified_patch(img, np.full((4, 2), np.nan), n) is None
+
+
+def test_bit_verified_reads_must_stay_unambiguous():
+    """Predicted tags may read up to ~15% of their bits wrong, but only while no other code (any id, any
+    rotation) is as close: tag36h11's codes are >= 11 bits apart."""
+    book = detmod._code_book("tag36h11")
+    assert book.shape == (587, 4, 36)
+    bits = book[5, 0].reshape(6, 6).copy()
+    assert detmod._nearest_other_code(bits, "tag36h11", 5) >= 11
+    flipped = bits.copy().reshape(-1)
+    flipped[[0, 7, 20, 33]] ^= True  # four wrong bits: still far nearer tag 5 than anything else
+    assert 2 * 4 < detmod._nearest_other_code(flipped.reshape(6, 6), "tag36h11", 5)
+    other = book[9, 0].reshape(6, 6)  # another tag where tag 5 should be
+    assert detmod._nearest_other_code(other, "tag36h11", 5) == 0
+    rotated = np.rot90(bits, 1)  # tag 5 turned by 90 degrees is not tag 5 upright
+    assert detmod._nearest_other_code(rotated, "tag36h11", 5) == 0
+
+
+# --------------------------------------------------------------------- degenerate hypotheses, bounded buffers
+# Two blow-ups were seen: detect() on a 160x120 crop with min_detect_px=1 tried to allocate 8.6 GB in the
+# template fit's GaussianBlur, and detect_file() on a 1024x1024 16-bit TUM-VI frame once used 23 GB. Every
+# buffer sized from corner coordinates is now bounded and degenerate hypotheses are dropped before use.
+_DEGENERATE = {
+    "nan": np.full((4, 2), np.nan),
+    "inf": np.array([[0, 0], [np.inf, 0], [np.inf, np.inf], [0, np.inf]]),
+    "huge": np.array([[0, 0], [1e9, 0], [1e9, 1e9], [0, 1e9]]),
+    "far": np.array([[0, 0], [40, 0], [40, 40], [0, 40]]) + 1e7,
+    "whole_image_x4": np.array([[-1500, -1500], [2500, -1500], [2500, 2500], [-1500, 2500]], float),
+    "point": np.full((4, 2), 100.0),
+    "collinear": np.array([[100, 100], [200, 100], [300, 100], [400, 100]], float),
+    "bow_tie": np.array([[100, 100], [200, 200], [200, 100], [100, 200]], float),
+    "sliver": np.array([[100, 100], [900, 100], [900, 101], [100, 101]], float),
+    "beyond_horizon": np.array([[100, 100], [200, 100], [1e6, 1e6], [100, 200]], float),
+}
+
+
+def test_degenerate_quads_are_recognised_and_size_nothing():
+    size = (1024, 768)
+    good = np.array([[[100, 100], [160, 102], [158, 161], [99, 158]]], float)
+    bad = np.stack(list(_DEGENERATE.values()))
+    assert detmod._sane_quads(good, size).all() and not detmod._sane_quads(bad, size).any()
+    n = 10
+    win = detmod._template_windows(np.concatenate([good, bad]), n, 1.0, size)
+    assert (win[0] >= 0).all() and (win[1:] == -1).all()
+    # the template fit's windows: one tag at most _MAX_TAG_WINDOW_PX, one batch at most the budget
+    big = np.array([[0, 0], [340, 0], [340, 340], [0, 340]], float) + 10
+    many = np.repeat(big[None], 300, axis=0)
+    w = detmod._template_windows(many, n, 0.5, size)
+    area = (w[:, 2] - w[:, 0] + 1) * (w[:, 3] - w[:, 1] + 1)
+    assert (w[:, 0] >= 0).all() and area.max() <= detmod._MAX_TAG_WINDOW_PX
+    batches = detmod._template_batches(w)
+    assert sorted(np.concatenate(batches).tolist()) == list(range(300))
+    assert max(area[b].sum() for b in batches) <= detmod._MAX_TEMPLATE_BATCH_PX
+    # edge profiles: however many tags, one pass samples at most _MAX_PROFILE_SAMPLES intensities
+    seen = []
+    orig = detmod._refine_edges_once
+
+    def spy(gray, corners, *a):
+        seen.append(len(corners))
+        return orig(gray, corners, *a)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(detmod, "_refine_edges_once", spy)
+    try:
+        quads = np.repeat(np.array([[[50, 50], [110, 50], [110, 110], [50, 110]]], float), 1500, axis=0)
+        refine_corners(np.full((300, 300), 128, np.uint8), quads, np.resize(BOARD.tag_ids, 1500), BOARD,
+                       method="edges", sigma_px=20.0)
+    finally:
+        mp.undo()
+    per_tag = 4 * detmod._n_cells(BOARD) * 5 * (2 * int(np.ceil(detmod._MAX_PROFILE_HALF_PX / 0.25)) + 1)
+    assert max(seen) * per_tag <= detmod._MAX_PROFILE_SAMPLES and sum(seen) >= 1500
+    # enlargement before decoding: at most 4x, and never beyond max_detect_px
+    assert detmod._detect_scale((160, 120), 2600, 10**9) == 4.0
+    assert detmod._detect_scale((2000, 1500), 2600, 10**9) == 1.0
+    assert detmod._detect_scale((160, 120), 2600, 1) == 1.0
+
+
+def test_refine_corners_leaves_degenerate_quads_unrefined():
+    size = (800, 600)
+    img, truth = render(BOARD, board_homography(BOARD, size, 900, 1.0, rx=20), size, blur=0.8, noise=1.0)
+    q = np.concatenate([truth[:2, :4], np.stack(list(_DEGENERATE.values()))])
+    ids = np.concatenate([BOARD.tag_ids[:2], np.full(len(_DEGENERATE), BOARD.tag_ids[2])])
+    for method in ("auto", "edges", "template", "subpix"):
+        c, ctr, info = refine_corners(img, q + 0.7, ids, BOARD, method=method)
+        assert rms((c[:2] - truth[:2, :4]).reshape(-1, 2)) < (0.5 if method == "subpix" else 0.1), method
+        np.testing.assert_array_equal(c[2:], q[2:] + 0.7)
+        assert len(info["degenerate"]) == len(_DEGENERATE) and np.isfinite(ctr[:2]).all()
+        # an absurd blur guess is clipped (profiles and model grids keep their bounded size)
+        c, _, info = refine_corners(img, q + 0.7, ids, BOARD, method=method, sigma_px=1e9)
+        assert np.isfinite(c[:2]).all() and info.get("blur_px", 0.0) <= detmod._MAX_BLUR_PX
+
+
+def test_decoder_glitches_are_dropped(monkeypatch):
+    """Degenerate quads with valid board ids out of the decoder are dropped and counted, never refined,
+    predicted from or returned."""
+    size = (800, 600)
+    img, truth = render(BOARD, board_homography(BOARD, size, 900, 1.0, rx=20), size, blur=0.8, noise=1.0)
+    orig = detmod._decode
+    bad = np.stack(list(_DEGENERATE.values()))
+
+    def glitchy(img_u8, board, backend, refine):
+        raw = orig(img_u8, board, backend, refine)
+        keep = raw.ids != 6  # tag 6's only decode is a degenerate one
+        glitch_ids = np.resize(np.array([6, 13, 0]), len(bad))
+        return detmod._Raw(np.concatenate([raw.ids[keep], glitch_ids]), np.concatenate([raw.corners[keep], bad]),
+                           np.concatenate([raw.rejected, bad]), raw.size)
+
+    monkeypatch.setattr(detmod, "_decode", glitchy)
+    d = detect(img, BOARD, camera="rgb")
+    assert len(d) == len(BOARD.tag_ids) and d.info["degenerate_dropped"] >= len(bad)
+    assert d.info["recovered"] == [6]  # found again from its neighbours, not from the glitch
+    assert detmod._sane_quads(d.corners, size).all() and np.isfinite(d.centres).all()
+    assert rms(errors(d, BOARD, truth)) < 0.06
+
+
+_MEMORY_SCRIPT = """
+import json, resource, sys
+limit = int(sys.argv[1])
+resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+import cv2
+import numpy as np
+cv2.setNumThreads(1)
+import rgbt.detect as D
+from rgbt.board import Board, load_board
+which = sys.argv[2]
+if which == "tiny_crop":  # detect(160x120 crop, min_detect_px=1) once tried 8.6 GB in GaussianBlur
+    d = D.detect(np.load(sys.argv[3]), load_board(sys.argv[4]), camera="rgb", min_detect_px=1)
+    print("ok", len(d))
+elif which == "many_big_tags":  # template fit on 40 tags of ~400 px windows: ~2 GB if not batched
+    D._MAX_TEMPLATE_BATCH_PX = 500_000  # (a quarter of the default, so that this runs in seconds)
+    gray = np.full((1024, 1024), 200, np.uint8)
+    gray[300:620, 300:620] = 30
+    q = np.array([[300, 300], [620, 300], [620, 620], [300, 620]], float) - 0.5
+    Q = q[None] + np.random.default_rng(0).normal(0, 1, (40, 4, 2))
+    cells = np.stack([D._tag_cells("tag36h11", 2, i) for i in range(40)])
+    out = D._refine_template(gray, Q, cells, 3.0, 1e9, iterations=0)
+    print("ok", int(out[2].sum()))
+elif which == "real_fisheye":  # detect_file(top.png) once used 23 GB; with degenerate decoder output too
+    board = load_board(sys.argv[4])
+    print("ok", len(D.detect_file(sys.argv[3], board)))
+    orig = D._decode
+    bad = np.array(json.loads(sys.argv[5]), float)
+    def glitchy(img_u8, b, backend, refine):
+        raw = orig(img_u8, b, backend, refine)
+        ids = np.resize(raw.ids[:3], len(bad))
+        return D._Raw(np.concatenate([raw.ids, ids]), np.concatenate([raw.corners, bad]),
+                      np.concatenate([raw.rejected, bad]), raw.size)
+    D._decode = glitchy
+    print("ok", len(D.detect_file(sys.argv[3], board)))
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny_crop(tmp_path_factory):
+    """The reported case: view_002 of generate_dataset(seed=0, rgb_size=(1600, 1200)) resized to 160x120."""
+    from rgbt.synthetic import generate_dataset
+
+    out = generate_dataset(tmp_path_factory.mktemp("tiny"), n_board=3, n_facade=0, seed=0, rgb_size=(1600, 1200),
+                           progress=False)
+    img = cv2.imread(str(out / "board" / "rgb" / "view_002.jpg"))[..., ::-1]
+    np.save(out / "small.npy", cv2.resize(img, (160, 120), interpolation=cv2.INTER_AREA))
+    return out / "small.npy", out / "board.yaml"
+
+
+def _run_limited(tmp_path: Path, *args: str, limit_gb: float = 2.0) -> subprocess.CompletedProcess:
+    script = tmp_path / "limited.py"
+    script.write_text(_MEMORY_SCRIPT)
+    env = {**os.environ, "PYTHONPATH": str(Path(detmod.__file__).resolve().parents[1]), "OMP_NUM_THREADS": "1",
+           "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MALLOC_ARENA_MAX": "2"}
+    return subprocess.run([sys.executable, str(script), str(int(limit_gb * 2**30)), *args], capture_output=True,
+                          text=True, env=env, timeout=300)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_AS is a Linux address-space limit")
+def test_memory_stays_bounded_under_an_address_space_limit(tmp_path, tiny_crop):
+    """The reported blow-ups, each in a process limited to 2 GB of address space (measured peaks: 0.33 GB for
+    the crop, 0.37 GB for top.png); and 40 big tags in one template fit under 1.2 GB (batched ~0.55 GB, in
+    one piece they need ~2 GB)."""
+    res = _run_limited(tmp_path, "tiny_crop", str(tiny_crop[0]), str(tiny_crop[1]))
+    assert res.returncode == 0 and res.stdout.startswith("ok"), res.stderr[-800:]
+    res = _run_limited(tmp_path, "many_big_tags", limit_gb=1.2)
+    assert res.returncode == 0 and res.stdout.strip() == "ok 40", res.stderr[-800:]
+    top = REALDATA / "aprilgrid_rs_tag36h11" / "top.png"
+    if top.is_file():
+        bad = [q.tolist() for q in _DEGENERATE.values()]
+        res = _run_limited(tmp_path, "real_fisheye", str(top), str(top.parent / "aprilgrid_6x6.json"),
+                           json.dumps(bad))
+        assert res.returncode == 0, res.stderr[-800:]
+        assert [line.split()[0] for line in res.stdout.split("\n") if line] == ["ok", "ok"], res.stdout
+
+
 # ------------------------------------------------------------------------------------- the synthetic rig
 @pytest.fixture(scope="session")
 def rig_views(rig):

@@ -6,10 +6,12 @@ real cameras produce. The photographs are read in place, never copied into the r
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from rgbt.realdata import board_for, default_data_dir
+from rgbt.realdata import APRILGRID_EXPECTED, board_for, boards_for, default_data_dir
 
 DATA = default_data_dir()
 
@@ -64,14 +66,55 @@ def test_kalibr_grid_ids_run_right_to_left_with_upright_tags():
         assert err["right_to_left"] < 5 and err["bottom_up"] > 30, err
 
 
-@pytest.mark.xfail(strict=False, reason="tag detection is rgbt.detect's; when written it found right 31/36, top 26/36 "
-                   "(grazing fisheye views) and two_boards 36/72 (the second board repeats ids 0-35)")
-def test_aprilgrid_expected_counts():
-    from rgbt.realdata import APRILGRID_EXPECTED, _check_aprilgrid
+@pytest.fixture(scope="module")
+def aprilgrid_rows():
+    from rgbt.realdata import _check_aprilgrid
 
-    rows = {r.item: r for r in _check_aprilgrid(_need("aprilgrid_rs_tag36h11"), False)}
-    got = {k: rows[k].values.get("tags") for k in APRILGRID_EXPECTED}
-    assert got == APRILGRID_EXPECTED
+    return {r.item: r for r in _check_aprilgrid(_need("aprilgrid_rs_tag36h11"), False)}
+
+
+# Every image now gives aprilgrid-rs' expected count. Until the detector recovered predicted tags by
+# matching their pattern in a locally rectified patch (and retrying them as neighbours were found), the
+# grazing TUM-VI views gave right 32/36 and top 32/36; two_boards gave 36/72 with one 6 x 6 board for both.
+@pytest.mark.parametrize("name", list(APRILGRID_EXPECTED))
+def test_aprilgrid_expected_counts(aprilgrid_rows, name):
+    row = aprilgrid_rows[name]
+    assert row.values["tags"] == APRILGRID_EXPECTED[name] and row.ok, (name, row.found, row.note)
+
+
+def test_two_boards_are_two_grids_with_ids_0_to_71(aprilgrid_rows):
+    """two_boards.png: the left grid carries ids 0-35 and the right one 36-71 (read off the image), so the
+    table detects one 6 x 6 board per id range and sums them."""
+    boards = boards_for("aprilgrid_rs_tag36h11", DATA, "two_boards")
+    assert [(b.first_id, len(b.tag_ids), b.rows, b.cols) for b in boards] == [(0, 36, 6, 6), (36, 36, 6, 6)]
+    assert board_for("aprilgrid_rs_tag36h11", DATA, "two_boards").first_id == 0
+    row = aprilgrid_rows["two_boards"]
+    assert row.values["ids"] == list(range(72)), row.found
+
+
+def test_recovered_fisheye_tags_fit_a_calibration_from_decoded_tags():
+    """The tags recovered in the grazing fisheye views (right, top) sit where a fisheye calibration made
+    from the decoder's own tags alone puts them: within the decoded tags' residual range (measured: worst
+    corner 0.86 px on top.png, whose decoded tags reach 1.2 px; 0.36 px on right.png)."""
+    from rgbt.detect import detect_file
+    from rgbt.intrinsics import calibrate_camera
+
+    root = _need("aprilgrid_rs_tag36h11")
+    board = board_for("aprilgrid_rs_tag36h11", DATA)
+    names = ("TUM_VI", "right", "r45", "top")
+    decoded = [detect_file(root / f"{n}.png", board, recover=False) for n in names]
+    cal = calibrate_camera(decoded, board, "fisheye", image_size=(1024, 1024), min_views=4)
+    assert cal.rms_px < 0.3
+    poses = {Path(v).stem: pose for v, pose in zip(cal.view_paths, cal.board_poses, strict=True)}
+    for name in ("right", "top"):
+        R, t = poses[name]
+        d = detect_file(root / f"{name}.png", board)
+        rec = np.isin(d.ids, d.info.get("recovered", []))
+        assert len(d) == 36 and rec.sum() >= 10
+        X = board.tag_points(d.ids)[:, :4].reshape(-1, 3) @ np.asarray(R).T + np.asarray(t).reshape(1, 3)
+        err = np.linalg.norm(cal.camera.project(X) - d.corners.reshape(-1, 2), axis=1).reshape(-1, 4).max(axis=1)
+        worst = dict(zip(d.ids[rec].tolist(), err[rec].round(2).tolist(), strict=True))
+        assert err[rec].max() < max(1.0, err[~rec].max()), (name, worst)
 
 
 @pytest.fixture(scope="module")
