@@ -355,16 +355,20 @@ def load_calibration(path: str | Path | RigCalibration) -> RigCalibration:
     """
     if isinstance(path, RigCalibration):
         return path
+    return RigCalibration.from_dict(read_json_file(path, "calibration"), source=str(path))
+
+
+def read_json_file(path: str | Path, what: str) -> Any:
+    """Parse a JSON file; a missing/unreadable file or bad JSON raises ``CalibrationError`` naming it."""
     p = Path(path)
     try:
         text = p.read_text()
     except OSError as e:
-        raise CalibrationError(f"{p}: cannot read calibration file ({e.strerror or e})") from None
+        raise CalibrationError(f"{p}: cannot read {what} file ({e.strerror or e})") from None
     try:
-        d = json.loads(text)
+        return json.loads(text)
     except json.JSONDecodeError as e:
         raise CalibrationError(f"{p}: not valid JSON ({e})") from None
-    return RigCalibration.from_dict(d, source=str(p))
 
 
 def save_calibration(calib: RigCalibration, path: str | Path) -> Path:

@@ -33,7 +33,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from rgbt.calibration import CAMERA_MODELS, CalibrationError, CameraModel, atomic_write_text
+from rgbt.calibration import CAMERA_MODELS, CalibrationError, CameraModel, atomic_write_text, read_json_file
 
 __all__ = [
     "MODELS",
@@ -1012,14 +1012,7 @@ def load_camera(path: str | Path, camera: str | None = None) -> CameraModel:
         CalibrationError: naming the file, for a missing/unreadable file, bad JSON or bad content.
     """
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise CalibrationError(f"{p}: cannot read camera file ({e.strerror or e})") from None
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise CalibrationError(f"{p}: not valid JSON ({e})") from None
+    d = read_json_file(p, "camera")
     if isinstance(d, dict) and "camera_matrix" not in d and ("rgb" in d or "thermal" in d):
         if camera is None:
             raise CalibrationError(f"{p}: a rig calibration file holds several cameras; say which "

@@ -320,6 +320,18 @@ def _bricks(qx: np.ndarray, qy: np.ndarray, scale: float) -> np.ndarray:
     return np.clip(shade - 0.5 * joint, 0.0, 1.0)
 
 
+def _random_camera(rng: np.random.Generator, size: tuple[int, int], focal: tuple[float, float], aspect: float,
+                   centre: float, dist: list[tuple[float, float]]) -> CameraModel:
+    """A pinhole-radtan camera: focal = width x U(focal), fy/fx within 1 +- aspect, principal point within
+    +- centre x size of the image centre, each distortion coefficient uniform in its range."""
+    w, h = size
+    f = w * rng.uniform(*focal)
+    K = np.array([[f, 0, (w - 1) / 2 + rng.uniform(-centre, centre) * w],
+                  [0, f * rng.uniform(1 - aspect, 1 + aspect), (h - 1) / 2 + rng.uniform(-centre, centre) * h],
+                  [0, 0, 1]])
+    return CameraModel(size, K, [rng.uniform(*r) for r in dist])
+
+
 def make_rig(seed: int = 0, rgb_size: tuple[int, int] = (2400, 1800), thermal_size: tuple[int, int] = (640, 512),
              baseline_m: float | None = None, board: Board | None = None) -> SyntheticRig:
     """A random but realistic rig: wide RGB camera with mild distortion, narrower thermal with strong barrel.
@@ -327,25 +339,15 @@ def make_rig(seed: int = 0, rgb_size: tuple[int, int] = (2400, 1800), thermal_si
     The baseline (2–3 cm by default, mostly along x) and a rotation of up to ~1° per axis are random.
     """
     rng = np.random.default_rng(seed)
-    W, H = rgb_size
-    f_rgb = W * rng.uniform(0.78, 0.9)
-    K_rgb = np.array([[f_rgb, 0, (W - 1) / 2 + rng.uniform(-0.01, 0.01) * W],
-                      [0, f_rgb * rng.uniform(0.998, 1.002), (H - 1) / 2 + rng.uniform(-0.01, 0.01) * H],
-                      [0, 0, 1]])
-    d_rgb = [rng.uniform(-0.12, -0.05), rng.uniform(0.02, 0.08), rng.uniform(-5e-4, 5e-4),
-             rng.uniform(-5e-4, 5e-4), rng.uniform(-0.02, 0.0)]
-    w, h = thermal_size
-    f_t = w * rng.uniform(1.05, 1.2)
-    K_t = np.array([[f_t, 0, (w - 1) / 2 + rng.uniform(-0.015, 0.015) * w],
-                    [0, f_t * rng.uniform(0.997, 1.003), (h - 1) / 2 + rng.uniform(-0.015, 0.015) * h],
-                    [0, 0, 1]])
-    d_t = [rng.uniform(-0.38, -0.30), rng.uniform(0.10, 0.18), rng.uniform(-1e-3, 1e-3),
-           rng.uniform(-1e-3, 1e-3), rng.uniform(-0.03, 0.0)]
+    rgb = _random_camera(rng, rgb_size, focal=(0.78, 0.9), aspect=0.002, centre=0.01,
+                         dist=[(-0.12, -0.05), (0.02, 0.08), (-5e-4, 5e-4), (-5e-4, 5e-4), (-0.02, 0.0)])
+    thermal = _random_camera(rng, thermal_size, focal=(1.05, 1.2), aspect=0.003, centre=0.015,
+                             dist=[(-0.38, -0.30), (0.10, 0.18), (-1e-3, 1e-3), (-1e-3, 1e-3), (-0.03, 0.0)])
     b = baseline_m if baseline_m is not None else rng.uniform(0.02, 0.03)
     direction = np.array([rng.choice([-1.0, 1.0]), rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1)])
     t = direction / np.linalg.norm(direction) * b
     R = rotation_matrix(*np.radians(rng.uniform(-1.0, 1.0, 3)))
-    return SyntheticRig(CameraModel(rgb_size, K_rgb, d_rgb), CameraModel(thermal_size, K_t, d_t), R, t,
+    return SyntheticRig(rgb, thermal, R, t,
                         board=board or DEFAULT_BOARD, seed=seed)
 
 
