@@ -22,12 +22,12 @@ import torch
 from PIL import Image
 
 from rgbt.calibration import RigCalibration, load_calibration
-from rgbt.io import ImageReadError, read_image, read_thermal
+from rgbt.io import IMAGE_SUFFIXES, ImageReadError, read_image, read_thermal
 from rgbt.warp import RGBTWarp, input_scale
 
 __all__ = ["RGBTDataset", "RGBTPair", "IMAGE_EXTENSIONS", "read_rgb", "read_thermal_unit", "dct_reduction"]
 
-IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
+IMAGE_EXTENSIONS = IMAGE_SUFFIXES  # one list of image endings for the whole package (rgbt.io)
 _DCT_FACTORS = (8, 4, 2, 1)
 _JPEG_MAGIC = b"\xff\xd8\xff"
 _MAX_CACHED_WARPS = 8  # per process; samples with many distinct distances rebuild grids instead of piling up

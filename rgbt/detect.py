@@ -54,7 +54,7 @@ import numpy as np
 
 from rgbt.board import APRILTAG_DICTIONARIES, Board
 from rgbt.calibration import jsonable
-from rgbt.io import ImageReadError, read_image
+from rgbt.io import IMAGE_SUFFIXES, ImageReadError, read_image
 
 __all__ = [
     "Detections",
@@ -74,7 +74,6 @@ __all__ = [
 
 BACKENDS = ("opencv", "pupil")
 REFINE_METHODS = ("auto", "edges", "template", "subpix", "apriltag", "none")
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".bmp", ".webp")
 
 # Below this many pixels per tag cell the decoders rarely read a code.
 _MIN_PX_PER_CELL = 2.0

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 __all__ = [
+    "IMAGE_SUFFIXES",
     "ImageReadError",
     "read_image",
     "read_thermal",
@@ -37,6 +38,10 @@ __all__ = [
 ]
 
 THERMAL_MODES = ("auto", "raw", "palette", "grey")
+
+
+# File name endings treated as images when a folder is listed (every one of them OpenCV decodes).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".bmp", ".webp")
 
 
 class ImageReadError(OSError):

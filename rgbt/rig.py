@@ -42,9 +42,9 @@ from rgbt.calibration import (
     RigCalibration,
     homography_from_extrinsics,
 )
+from rgbt.io import IMAGE_SUFFIXES
 
 __all__ = [
-    "IMAGE_EXTENSIONS",
     "PAPER_SWEEP_SCALES",
     "PairingError",
     "ImagePair",
@@ -75,7 +75,6 @@ __all__ = [
     "format_summary",
 ]
 
-IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
 # The paper's RGB resize sweep (Figure 7): 90 % down to 10 % in 5 % steps.
 PAPER_SWEEP_SCALES = tuple(round(0.90 - 0.05 * i, 2) for i in range(17))
 
@@ -141,7 +140,7 @@ def _list_images(folder: Path) -> list[Path]:
     if not folder.is_dir():
         raise PairingError(f"{folder}: no such folder")
     return sorted(p for p in folder.iterdir()
-                  if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in IMAGE_EXTENSIONS)
+                  if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
 def _capture_key(path: Path) -> tuple[str, str | None, str | None]:

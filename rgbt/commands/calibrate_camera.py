@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     from rgbt.intrinsics import MODELS
@@ -36,6 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def list_images(folder: Path) -> list[Path]:
     """Image files directly in ``folder``, sorted by name; a clear error when there are none."""
     from rgbt.intrinsics import IntrinsicsError
+    from rgbt.io import IMAGE_SUFFIXES
 
     if not folder.is_dir():
         raise IntrinsicsError(f"{folder}: not a folder of images")
