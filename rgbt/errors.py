@@ -1,0 +1,93 @@
+"""One family of named errors: every user-facing failure in rgbt derives from :class:`RgbtError`.
+
+Each keeps the builtin base it had before (``ValueError`` or ``OSError``), so callers' ``except`` clauses
+still work; ``rgbt.cli`` prints an ``RgbtError`` as one line (exit 2) and lets anything else raise with its
+traceback, because anything else is a bug. Messages name the file (and key) and say what is wrong.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "BoardError",
+    "CalibrationError",
+    "DatasetError",
+    "DetectionError",
+    "ExportError",
+    "ImageReadError",
+    "IntrinsicsError",
+    "MissingDependencyError",
+    "PairingError",
+    "PlotDependencyError",
+    "RgbtError",
+    "RigError",
+    "TooFewViewsError",
+    "UserError",
+]
+
+
+class RgbtError(Exception):
+    """Base of every error rgbt raises for bad input or settings (not for bugs)."""
+
+
+class UserError(RgbtError):
+    """A command-line input problem with no more specific class: printed as one line, exit code 2."""
+
+
+class BoardError(RgbtError, ValueError):
+    """A board file is missing a key, has a wrong value, or cannot be read."""
+
+
+class CalibrationError(RgbtError, ValueError):
+    """A calibration file is missing, unreadable, of a wrong or future schema, or inconsistent."""
+
+
+class ImageReadError(RgbtError, OSError):
+    """An image file is missing, unreadable or corrupt. The message names the file."""
+
+
+class DetectionError(RgbtError, ValueError):
+    """Detection settings or an input image that detection cannot work with (names the image)."""
+
+
+class IntrinsicsError(RgbtError, ValueError):
+    """The views cannot give a calibration (inconsistent image sizes, unknown model, a failed fit)."""
+
+
+class TooFewViewsError(IntrinsicsError):
+    """Fewer usable views than needed; the message names the camera and says why views were unusable."""
+
+
+class PairingError(RgbtError, ValueError):
+    """The two cameras' images cannot be paired (bad manifest, missing folder). Names the file."""
+
+
+class RigError(RgbtError, ValueError):
+    """The rig cannot be calibrated from these pairs (too few common points, no solver could run)."""
+
+
+class DatasetError(RgbtError, ValueError):
+    """A dataset input (folder, manifest, mask, thermal range) is missing or inconsistent. Names the file."""
+
+
+class ExportError(RgbtError, ValueError):
+    """A user-facing export problem (an existing export in the way, bad settings); names the folder."""
+
+
+class MissingDependencyError(RgbtError, ImportError):
+    """An optional dependency is not installed; the message names the extra that installs it."""
+
+
+class PlotDependencyError(MissingDependencyError):
+    """matplotlib (the ``plots`` extra) is not installed."""
+
+
+# ---- errors added by the io/calibration/report/warp work (keep this block separate) ----
+
+
+# ---- errors added by the export/intrinsics/dataset work (keep this block separate) ----
+
+
+# ---- errors added by the rig/pairing/pipeline work (keep this block separate) ----
+
+
+# ---- errors added by the detection work (keep this block separate) ----

@@ -1,0 +1,28 @@
+"""Layer-0 helpers shared by every stage: files on disk, small array operations, optional dependencies."""
+
+from .arrays import bilinear, percentiles, to_gray, to_uint8
+from .files import (
+    IMAGE_SUFFIXES,
+    atomic_write_bytes,
+    atomic_write_text,
+    fsync_dir,
+    jsonable,
+    list_images,
+    read_json_file,
+)
+from .optional import optional_import
+
+__all__ = [
+    "IMAGE_SUFFIXES",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "bilinear",
+    "fsync_dir",
+    "jsonable",
+    "list_images",
+    "optional_import",
+    "percentiles",
+    "read_json_file",
+    "to_gray",
+    "to_uint8",
+]
