@@ -9,13 +9,13 @@ import sys
 
 from rgbt import __version__
 from rgbt import commands as _commands
+from rgbt.errors import RgbtError, UserError
 
-
-class UserError(Exception):
-    """An error caused by the user's input: printed as one line, exit code 2."""
+__all__ = ["UserError", "build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``rgbt`` parser with every subcommand of ``rgbt.commands`` registered."""
     parser = argparse.ArgumentParser(
         prog="rgbt",
         description="Calibrate an RGB + thermal camera rig from AprilTag boards and serve registered RGBT tensors.",
@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``rgbt`` command; returns the exit code (2 for a named rgbt error, printed as one line)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -40,9 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (UserError, OSError, ValueError) as e:
-        # Our own errors (BoardError, CalibrationError, ImageReadError, ...) are ValueError/OSError
-        # subclasses whose message names the file and the problem.
+    except RgbtError as e:
+        # Our own errors (BoardError, CalibrationError, ImageReadError, ...) name the file and the problem in
+        # their message: one line. Anything else is a bug and keeps its traceback.
         print(f"rgbt {args.command}: error: {e}", file=sys.stderr)
         return 2
     return int(rc or 0)
