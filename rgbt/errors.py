@@ -82,6 +82,15 @@ class PlotDependencyError(MissingDependencyError):
 
 
 # ---- errors added by the io/calibration/report/warp work (keep this block separate) ----
+__all__ += ["PaletteError", "WarpInputError"]
+
+
+class PaletteError(RgbtError, ValueError):
+    """A false-colour image whose palette cannot be inferred (too few colours, no colour curve)."""
+
+
+class WarpInputError(RgbtError, ValueError):
+    """An input image does not fit the calibration (its aspect ratio differs: rotated, cropped, another camera)."""
 
 
 # ---- errors added by the export/intrinsics/dataset work (keep this block separate) ----

@@ -1,0 +1,61 @@
+"""The JPEG container, read without decoding: marker segments, the frame size, the XMP camera name."""
+
+from __future__ import annotations
+
+import re
+import struct
+
+__all__ = ["jpeg_segments", "jpeg_size", "xmp_camera"]
+
+# start-of-frame markers (baseline, progressive, lossless, arithmetic): they carry the image size
+_SOF_MARKERS = (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF)
+
+
+def jpeg_segments(data: bytes) -> list[tuple[int, bytes]]:
+    """(marker, payload) of every JPEG marker segment before the scan starts ([] for a non-JPEG)."""
+    if data[:2] != b"\xff\xd8":
+        return []
+    out: list[tuple[int, bytes]] = []
+    i = 2
+    n = len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            break
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        if marker == 0xD9:
+            break
+        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        if length < 2 or i + 2 + length > n:
+            break
+        out.append((marker, data[i + 4 : i + 2 + length]))
+        if marker == 0xDA:  # start of scan: entropy-coded data follows
+            break
+        i += 2 + length
+    return out
+
+
+def jpeg_size(segments: list[tuple[int, bytes]]) -> tuple[int, int] | None:
+    """(width, height) from the start-of-frame segment, or None."""
+    for marker, payload in segments:
+        if marker in _SOF_MARKERS:
+            if len(payload) >= 5:
+                h, w = struct.unpack(">HH", payload[1:5])
+                return int(w), int(h)
+    return None
+
+
+def xmp_camera(segments: list[tuple[int, bytes]]) -> str:
+    """The camera's "Make Model" from the XMP packet (APP1), or an empty string when there is none."""
+    for marker, payload in segments:
+        if marker == 0xE1 and payload.startswith(b"http://ns.adobe.com/xap/1.0/"):
+            text = payload.decode("latin-1")
+            make = re.search(r'tiff:Make="([^"]*)"', text)
+            model = re.search(r'tiff:Model="([^"]*)"', text)
+            return " ".join(m.group(1) for m in (make, model) if m)
+    return ""
