@@ -10,14 +10,15 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+
+from rgbt.errors import CalibrationError
+from rgbt.utils import atomic_write_text, jsonable, read_json_file
 
 __all__ = [
     "SCHEMA",
@@ -37,10 +38,6 @@ __all__ = [
 SCHEMA = "rgbt.calibration/1"
 CAMERA_MODELS = {"pinhole-radtan": 5, "pinhole-rational": 8, "fisheye": 4}
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-
-
-class CalibrationError(ValueError):
-    """A calibration file is missing, unreadable, of a wrong or future schema, or inconsistent."""
 
 
 def _mat(x: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -204,17 +201,34 @@ class Homography:
 
 
 def homography_from_extrinsics(
-    K_rgb: np.ndarray, K_thermal: np.ndarray, R: np.ndarray, t: np.ndarray, distance_m: float | None
+    K_rgb: np.ndarray, K_thermal: np.ndarray, R: np.ndarray, t: np.ndarray, distance_m: float | None, *,
+    normal: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``H(d) = K_t (R + t nᵀ / d) K_rgb⁻¹`` for a fronto-parallel plane ``n·X_rgb = d`` (n = (0, 0, 1)).
+    """The RGB→thermal homography of the plane ``n·X_rgb = d``: ``H = K_t (R + t nᵀ / d) K_rgb⁻¹``.
 
-    ``distance_m=None`` (or inf) gives the plane at infinity, ``K_t R K_rgb⁻¹``. Returns (3, 3), H[2,2] = 1.
+    The one plane homography of rgbt (the calibration's working distance, the report's and the rig's board
+    planes all come from here).
+
+    Args:
+        K_rgb, K_thermal: (3, 3) camera matrices.
+        R, t: the rig pose, ``X_thermal = R @ X_rgb + t`` ((3, 3) and (3,), metres).
+        distance_m: ``d``; None (or inf) gives the plane at infinity, ``K_t R K_rgb⁻¹``.
+        normal: ``n`` (3,), the plane's unit normal in the RGB frame; default the optical axis (0, 0, 1),
+            a fronto-parallel plane, for which ``distance_m`` must be positive. With a normal given,
+            ``(n, d)`` and ``(-n, -d)`` are the same plane and ``d`` is not checked.
+
+    Returns:
+        (3, 3) with ``H[2, 2] = 1``.
     """
     M = np.asarray(R, dtype=np.float64).copy()
     if distance_m is not None and math.isfinite(distance_m):
-        if distance_m <= 0:
-            raise ValueError(f"distance_m must be positive, got {distance_m}")
-        M = M + np.outer(np.asarray(t, dtype=np.float64).reshape(3), [0.0, 0.0, 1.0]) / distance_m
+        if normal is None:
+            if distance_m <= 0:
+                raise ValueError(f"distance_m must be positive, got {distance_m}")
+            n = [0.0, 0.0, 1.0]
+        else:
+            n = np.asarray(normal, dtype=np.float64).reshape(3)
+        M = M + np.outer(np.asarray(t, dtype=np.float64).reshape(3), n) / distance_m
     H = np.asarray(K_thermal) @ M @ np.linalg.inv(np.asarray(K_rgb))
     return H / H[2, 2]
 
@@ -326,26 +340,6 @@ def _homography(d: Any, name: str) -> Homography | None:
                       extra={k: v for k, v in d.items() if k not in ("H", "distance_m")})
 
 
-def jsonable(x: Any) -> Any:
-    """Make ``x`` JSON-safe, recursively: arrays and tensors to lists, numpy scalars to numbers, paths to
-    strings, non-finite floats to None (JSON has no infinity: a plane at infinity is null)."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.generic):
-        return jsonable(x.item())
-    if hasattr(x, "tolist") and callable(x.tolist):  # numpy arrays, torch tensors
-        return jsonable(x.tolist())
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, Path):
-        return str(x)
-    if x is None or isinstance(x, (str, int, bool)):
-        return x
-    return str(x)
-
-
 def load_calibration(path: str | Path | RigCalibration) -> RigCalibration:
     """Read a ``rgbt.calibration/1`` JSON file (a ``RigCalibration`` passes through).
 
@@ -358,39 +352,6 @@ def load_calibration(path: str | Path | RigCalibration) -> RigCalibration:
     return RigCalibration.from_dict(read_json_file(path, "calibration"), source=str(path))
 
 
-def read_json_file(path: str | Path, what: str) -> Any:
-    """Parse a JSON file; a missing/unreadable file or bad JSON raises ``CalibrationError`` naming it."""
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise CalibrationError(f"{p}: cannot read {what} file ({e.strerror or e})") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise CalibrationError(f"{p}: not valid JSON ({e})") from None
-
-
 def save_calibration(calib: RigCalibration, path: str | Path) -> Path:
     """Write the calibration as JSON atomically (an existing file is replaced only on success)."""
     return atomic_write_text(path, json.dumps(calib.to_dict(), indent=2) + "\n")
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file and a rename: readers never see half a file,
-    and an existing file is replaced only once the new one is complete."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        # mkstemp creates the file 0600; a calibration is meant to be shared: use the umask's default.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p

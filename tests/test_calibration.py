@@ -1,8 +1,15 @@
+"""The calibration file: JSON round trip, schema checks, plane homographies, atomic saves, lens models."""
+
+from __future__ import annotations
+
 import json
 
 import numpy as np
 import pytest
 
+import rgbt.calibration as calibration_mod
+import rgbt.errors as errors_mod
+import rgbt.utils.files as files_mod
 from rgbt.calibration import (
     SCHEMA,
     CalibrationError,
@@ -53,6 +60,34 @@ def test_homography_for_distance_matches_formula():
     Hinf = c.homography_for(float("inf"), use_default=False)
     M = K_t @ R @ np.linalg.inv(K_r)
     np.testing.assert_allclose(Hinf, M / M[2, 2])
+
+
+def test_homography_of_a_tilted_plane():
+    """``normal=`` gives any plane n·X = d; the default normal is the optical axis (same numbers)."""
+    c = _calib()
+    K_r, K_t, R, t = c.rgb.K, c.thermal.K, c.extrinsics.R, c.extrinsics.t_m
+    np.testing.assert_array_equal(homography_from_extrinsics(K_r, K_t, R, t, 10.0, normal=[0.0, 0.0, 1.0]),
+                                  homography_from_extrinsics(K_r, K_t, R, t, 10.0))
+    n = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])
+    H = homography_from_extrinsics(K_r, K_t, R, t, 4.0, normal=n)
+    M = K_t @ (R + np.outer(t, n) / 4.0) @ np.linalg.inv(K_r)
+    np.testing.assert_array_equal(H, M / M[2, 2])
+    X = np.array([0.5, 0.2, 0.0])
+    X[2] = (4.0 - n[:2] @ X[:2]) / n[2]  # a point on the plane
+    p = H @ (K_r @ X)
+    u_t = K_t @ (R @ X + t)
+    np.testing.assert_allclose(p[:2] / p[2], u_t[:2] / u_t[2], atol=1e-9)
+    # (n, d) and (-n, -d) are the same plane
+    np.testing.assert_allclose(homography_from_extrinsics(K_r, K_t, R, t, -4.0, normal=-n), H, atol=1e-12)
+    with pytest.raises(ValueError, match="positive"):
+        homography_from_extrinsics(K_r, K_t, R, t, -4.0)
+
+
+def test_json_helpers_are_the_utils_ones():
+    assert calibration_mod.jsonable is files_mod.jsonable
+    assert calibration_mod.read_json_file is files_mod.read_json_file
+    assert calibration_mod.atomic_write_text is files_mod.atomic_write_text
+    assert CalibrationError is errors_mod.CalibrationError and issubclass(CalibrationError, ValueError)
 
 
 def test_minimal_hand_written_file_loads(tmp_path):
@@ -107,12 +142,11 @@ def test_unreadable_and_non_json(tmp_path):
 def test_save_is_atomic_and_keeps_old_file_on_failure(tmp_path, monkeypatch):
     p = save_calibration(_calib(), tmp_path / "c.json")
     before = p.read_text()
-    import rgbt.calibration as mod
 
     def boom(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(mod.os, "replace", boom)
+    monkeypatch.setattr(files_mod.os, "replace", boom)
     with pytest.raises(RuntimeError):
         save_calibration(_calib(), p)
     assert p.read_text() == before
