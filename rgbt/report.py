@@ -4,7 +4,8 @@ Everything is read from the calibration file that ``rgbt calibrate`` wrote (its 
 ``sample_pair``), so a report can be made later, on another machine, without the images (except the
 overlay, which needs the sample pair's two images).
 
-Plots (matplotlib, the optional ``plots`` extra; imported only when a plot is drawn):
+Plots (matplotlib, the optional ``plots`` extra, through ``rgbt.utils.optional_import``; imported only when
+a plot is drawn):
 
 - ``errors_scatter.png``: registration error x vs y (thermal pixels) of every point of the held-out
   pairs, one panel per homography (and per check scene set).
@@ -25,7 +26,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from rgbt.calibration import RigCalibration, load_calibration
+from rgbt.calibration import RigCalibration, homography_from_extrinsics, load_calibration
+from rgbt.errors import CalibrationError, PlotDependencyError
+from rgbt.io import ImageReadError, read_image
+from rgbt.rig import format_summary
+from rgbt.utils import optional_import, to_uint8
 
 __all__ = [
     "PlotDependencyError",
@@ -52,20 +57,16 @@ _HOMOGRAPHY_LABELS = {
 }
 
 
-class PlotDependencyError(ImportError):
-    """matplotlib (the ``plots`` extra) is not installed."""
+_PLOTS = "the calibration report draws its plots"
 
 
 def _figure(*args: Any, **kwargs: Any) -> Any:
-    try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-    except ImportError as e:
-        raise PlotDependencyError(
-            "the calibration report draws its plots with matplotlib, which is not installed; "
-            "install it with: pip install 'rgbt[plots]' (or pip install matplotlib)") from e
-    fig = Figure(*args, **kwargs)
-    FigureCanvasAgg(fig)  # attaches itself; no pyplot global state
+    """A matplotlib ``Figure`` with its own Agg canvas (no pyplot global state); ``PlotDependencyError`` when
+    matplotlib is not installed."""
+    figure = optional_import("matplotlib.figure", _PLOTS)
+    backend_agg = optional_import("matplotlib.backends.backend_agg", _PLOTS)
+    fig = figure.Figure(*args, **kwargs)
+    backend_agg.FigureCanvasAgg(fig)  # attaches itself
     return fig
 
 
@@ -165,12 +166,17 @@ def undistort_thermal(calib: RigCalibration, thermal: np.ndarray) -> np.ndarray:
 
 
 def plane_homography(calib: RigCalibration, normal: np.ndarray, distance_m: float) -> np.ndarray:
-    """RGB→thermal homography of the plane ``n·X_rgb = d`` (any orientation): ``K_t (R + t nᵀ/d) K_rgb⁻¹``."""
+    """RGB→thermal homography (3, 3) of the plane ``n·X_rgb = d`` (any orientation): ``K_t (R + t nᵀ/d) K_rgb⁻¹``.
+
+    :func:`rgbt.calibration.homography_from_extrinsics` with the calibration's cameras and extrinsics.
+
+    Raises:
+        CalibrationError: the calibration has no extrinsics.
+    """
     if calib.extrinsics is None:
-        raise ValueError("a plane's homography needs the calibration's extrinsics")
-    M = calib.extrinsics.R + np.outer(calib.extrinsics.t_m, np.asarray(normal, float)) / float(distance_m)
-    H = calib.thermal.K @ M @ np.linalg.inv(calib.rgb.K)
-    return H / H[2, 2]
+        raise CalibrationError("a plane's homography needs the calibration's extrinsics")
+    return homography_from_extrinsics(calib.rgb.K, calib.thermal.K, calib.extrinsics.R, calib.extrinsics.t_m,
+                                      float(distance_m), normal=normal)
 
 
 def warp_rgb_to_thermal(calib: RigCalibration, rgb: np.ndarray, distance_m: float | None = None,
@@ -194,11 +200,8 @@ def warp_rgb_to_thermal(calib: RigCalibration, rgb: np.ndarray, distance_m: floa
 
 
 def _to_u8(img: np.ndarray) -> np.ndarray:
-    if img.dtype == np.uint8:
-        return img
-    a = img.astype(np.float64)
-    lo, hi = np.percentile(a, [1, 99])
-    return np.clip((a - lo) / max(hi - lo, 1e-9) * 255, 0, 255).astype(np.uint8)
+    """uint8 images as they are; anything else stretched from its 1st to its 99th percentile."""
+    return img if img.dtype == np.uint8 else to_uint8(img, 1, 99)
 
 
 def _rgb3(img: np.ndarray) -> np.ndarray:
@@ -278,9 +281,8 @@ def _plot_scatter(calib: RigCalibration, path: Path) -> Path | None:
 
 
 def _circle(radius: float) -> Any:
-    from matplotlib.patches import Circle
-
-    return Circle((0, 0), radius, fill=False, color="tab:red", lw=0.8, ls="--")
+    patches = optional_import("matplotlib.patches", _PLOTS)
+    return patches.Circle((0, 0), radius, fill=False, color="tab:red", lw=0.8, ls="--")
 
 
 def _plot_by_distance(calib: RigCalibration, path: Path) -> Path | None:
@@ -371,8 +373,6 @@ def _plot_coverage(calib: RigCalibration, path: Path) -> Path | None:
 
 def _plot_overlay(calib: RigCalibration, path: Path, rgb_path: str | Path | None,
                   thermal_path: str | Path | None) -> tuple[Path | None, str | None]:
-    from rgbt.io import ImageReadError, read_image
-
     sample = calib.extra.get("sample_pair") or {}
     rgb_path = rgb_path or sample.get("rgb")
     thermal_path = thermal_path or sample.get("thermal")
@@ -418,8 +418,6 @@ def write_report(calibration: str | Path | RigCalibration, out_dir: str | Path, 
         CalibrationError: the calibration file cannot be read.
         PlotDependencyError: matplotlib is missing.
     """
-    from rgbt.rig import format_summary
-
     calib = load_calibration(calibration)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -8,12 +8,14 @@ import cv2
 import numpy as np
 import pytest
 
-from rgbt.calibration import RigCalibration, save_calibration
+from rgbt.calibration import RigCalibration, homography_from_extrinsics, load_calibration, save_calibration
 from rgbt.cli import main
+from rgbt.errors import CalibrationError
 from rgbt.report import (
     PlotDependencyError,
     overlay_checkerboard,
     overlay_edges,
+    plane_homography,
     report_warnings,
     undistort_thermal,
     warp_rgb_to_thermal,
@@ -78,8 +80,6 @@ def test_write_report_files(calib_file, tmp_path):
 
 
 def test_warnings_in_plain_words(calib_file):
-    from rgbt.calibration import load_calibration
-
     cal = load_calibration(calib_file)
     w = report_warnings(cal)
     assert any("Only 4 image pairs" in s or "Only" in s and "pairs were used" in s for s in w)
@@ -104,6 +104,8 @@ def test_report_cli(calib_file, tmp_path, capsys):
     bad.write_text("{not json")
     assert main(["report", str(bad), "--out", str(tmp_path / "r3")]) == 2
     assert "bad.json: not valid JSON" in capsys.readouterr().err
+    assert main(["report", str(calib_file), "--out", str(tmp_path / "r4"), "--rgb-image", "a.jpg"]) == 2
+    assert "give both --rgb-image and --thermal-image" in capsys.readouterr().err
 
 
 def test_missing_matplotlib_is_a_clear_error(calib_file, tmp_path, monkeypatch, capsys):
@@ -156,3 +158,14 @@ def test_warp_accepts_reduced_decode(small_rig):
     red = warp_rgb_to_thermal(cal, half).astype(float)
     m = (full.sum(axis=2) > 0) & (red.sum(axis=2) > 0)
     assert np.abs(full - red)[m].mean() < 12
+
+
+def test_plane_homography_is_the_calibration_one(small_rig):
+    cal = small_rig.calibration(distance_m=25.0)
+    n = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0])
+    H = plane_homography(cal, n, 3.0)
+    np.testing.assert_array_equal(H, homography_from_extrinsics(cal.rgb.K, cal.thermal.K, cal.extrinsics.R,
+                                                                cal.extrinsics.t_m, 3.0, normal=n))
+    bare = RigCalibration(rgb=cal.rgb, thermal=cal.thermal, homography=cal.homography)
+    with pytest.raises(CalibrationError, match="needs the calibration's extrinsics"):
+        plane_homography(bare, n, 3.0)

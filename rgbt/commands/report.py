@@ -5,8 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rgbt.calibration import load_calibration
+from rgbt.errors import PlotDependencyError, UserError
+from rgbt.report import report_warnings, write_report
+
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``rgbt report`` to the command's subparsers."""
     p = sub.add_parser(
         "report",
         help="write PNG plots and warnings that show whether a calibration is good",
@@ -26,9 +31,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def write_report_or_explain(calibration: Path, out: Path, rgb_image: Path | None = None,
                             thermal_image: Path | None = None) -> list[Path]:
     """``rgbt.report.write_report`` with a missing matplotlib turned into a one-line user error."""
-    from rgbt.cli import UserError
-    from rgbt.report import PlotDependencyError, write_report
-
     try:
         return write_report(calibration, out, rgb_image=rgb_image, thermal_image=thermal_image)
     except PlotDependencyError as e:
@@ -36,11 +38,9 @@ def write_report_or_explain(calibration: Path, out: Path, rgb_image: Path | None
 
 
 def run(args: argparse.Namespace) -> int:
-    from rgbt.calibration import load_calibration
-    from rgbt.report import report_warnings
-
+    """``rgbt report``: write the report, print its warnings and the files written."""
     if (args.rgb_image is None) != (args.thermal_image is None):
-        raise ValueError("give both --rgb-image and --thermal-image, or neither")
+        raise UserError("give both --rgb-image and --thermal-image, or neither")
     calib = load_calibration(args.calibration)
     written = write_report_or_explain(args.calibration, args.out, args.rgb_image, args.thermal_image)
     for w in report_warnings(calib):
