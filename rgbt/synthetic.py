@@ -21,9 +21,13 @@ from typing import Any
 
 import cv2
 import numpy as np
+import yaml
+from tqdm import tqdm
 
 from rgbt.board import Board
 from rgbt.calibration import CameraModel, Extrinsics, Homography, RigCalibration, homography_from_extrinsics
+from rgbt.errors import DatasetError
+from rgbt.utils import read_json_file
 
 __all__ = [
     "SyntheticRig",
@@ -374,9 +378,6 @@ def generate_dataset(out_dir: str | Path, n_board: int = 24, n_facade: int = 6, 
         out_dir/facade/rgb/scene_000.jpg out_dir/facade/thermal/scene_000.png
         out_dir/ground_truth.json        (cameras, extrinsics, per image ids and true pixels)
     """
-    import yaml
-    from tqdm import tqdm
-
     out = Path(out_dir)
     rig = make_rig(seed=seed, **rig_kwargs)
     rng = np.random.default_rng(seed + 1000)
@@ -413,16 +414,25 @@ def generate_dataset(out_dir: str | Path, n_board: int = 24, n_facade: int = 6, 
 
 
 def load_ground_truth(path: str | Path) -> dict[str, Any]:
-    """Read ``ground_truth.json`` (or the folder holding it); arrays come back as numpy arrays."""
+    """Read ``ground_truth.json`` (or the folder holding it); arrays come back as numpy arrays.
+
+    Raises:
+        DatasetError: the file is missing or unreadable, not JSON, or not an rgbt synthetic ground-truth file
+            (naming it); ``CalibrationError`` for a bad calibration inside it.
+    """
     p = Path(path)
     p = p / "ground_truth.json" if p.is_dir() else p
-    d = json.loads(p.read_text())
-    if d.get("schema") != GROUND_TRUTH_SCHEMA:
-        raise ValueError(f"{p}: not an rgbt synthetic ground-truth file")
-    for rec in d["images"]:
-        for k in ("ids", "rgb_ids", "thermal_ids"):
-            rec[k] = np.asarray(rec[k], dtype=int)
-        for k in ("rgb_points", "thermal_points", "rgb_all", "thermal_all"):
-            rec[k] = np.asarray(rec[k], dtype=float).reshape(-1, 5, 2)
-    d["rig"] = RigCalibration.from_dict(d["calibration"], source=str(p))
+    d = read_json_file(p, "synthetic ground-truth", error=DatasetError)
+    if not isinstance(d, dict) or d.get("schema") != GROUND_TRUTH_SCHEMA:
+        raise DatasetError(f"{p}: not an rgbt synthetic ground-truth file")
+    try:
+        for rec in d["images"]:
+            for k in ("ids", "rgb_ids", "thermal_ids"):
+                rec[k] = np.asarray(rec[k], dtype=int)
+            for k in ("rgb_points", "thermal_points", "rgb_all", "thermal_all"):
+                rec[k] = np.asarray(rec[k], dtype=float).reshape(-1, 5, 2)
+        calibration = d["calibration"]
+    except (KeyError, TypeError, ValueError) as e:
+        raise DatasetError(f"{p}: malformed synthetic ground truth ({type(e).__name__}: {e})") from None
+    d["rig"] = RigCalibration.from_dict(calibration, source=str(p))
     return d

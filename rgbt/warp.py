@@ -31,6 +31,7 @@ from kornia.geometry.camera import distort_points_kannala_brandt
 from kornia.geometry.linalg import transform_points
 
 from rgbt.calibration import CameraModel, RigCalibration, load_calibration
+from rgbt.errors import CalibrationError, WarpInputError
 
 __all__ = ["RGBTWarp", "distort_pixels", "pixels_to_grid", "input_scale"]
 
@@ -50,6 +51,9 @@ def distort_pixels(points: torch.Tensor, camera: CameraModel) -> torch.Tensor:
 
     Returns:
         ``(*, N, 2)`` distorted pixels, same dtype and device as ``points``.
+
+    Raises:
+        CalibrationError: the camera has more than 14 distortion coefficients.
     """
     if points.shape[-1] != 2:
         raise ValueError(f"points must have shape (*, N, 2), got {tuple(points.shape)}")
@@ -62,7 +66,7 @@ def distort_pixels(points: torch.Tensor, camera: CameraModel) -> torch.Tensor:
         return distort_points_kannala_brandt(xy, params)
     n = next((k for k in _KORNIA_DIST_LENGTHS if k >= d.size), None)
     if n is None:
-        raise ValueError(f"{camera.model}: {d.size} distortion coefficients; at most 14 are supported")
+        raise CalibrationError(f"{camera.model}: {d.size} distortion coefficients; at most 14 are supported")
     dist = torch.as_tensor(np.pad(d, (0, n - d.size)), dtype=points.dtype, device=points.device)
     return kornia_distort_points(points, K, dist)
 
@@ -89,7 +93,7 @@ def input_scale(input_size: tuple[int, int], full_size: tuple[int, int],
     (what JPEG DCT scaling produces) gives exactly ``1 / s``, and any other size its plain ratio.
 
     Raises:
-        ValueError: the aspect ratio differs from the calibrated image's (a rotated or cropped input).
+        WarpInputError: the aspect ratio differs from the calibrated image's (a rotated or cropped input).
     """
     w, h = input_size
     W, H = full_size
@@ -103,7 +107,7 @@ def input_scale(input_size: tuple[int, int], full_size: tuple[int, int],
         return 1.0 / s, 1.0 / s
     sx, sy = w / W, h / H
     if abs(sx / sy - 1.0) > 0.01:
-        raise ValueError(f"input image is {w}x{h} but the calibration is for {W}x{H}: the aspect ratio "
+        raise WarpInputError(f"input image is {w}x{h} but the calibration is for {W}x{H}: the aspect ratio "
                          "differs (rotated, cropped or the wrong camera?)")
     return sx, sy
 

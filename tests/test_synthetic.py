@@ -1,8 +1,15 @@
+"""The synthetic rig: true points are projections, rendered pixels match them, poses cover the frame."""
+
+from __future__ import annotations
+
+import json
+
 import numpy as np
 import pytest
 
 from rgbt.calibration import homography_from_extrinsics
-from rgbt.synthetic import make_rig, rotation_matrix
+from rgbt.errors import DatasetError
+from rgbt.synthetic import load_ground_truth, make_rig, rotation_matrix
 
 
 def test_true_points_are_projections_of_the_board(rig):
@@ -87,3 +94,18 @@ def test_generated_flight_layout(flight_dir, flight_truth):
     assert calib.extrinsics is not None and 0.02 <= calib.extrinsics.baseline_m <= 0.03
     facade_d = [r["distance_m"] for r in flight_truth["images"] if r["kind"] == "facade"]
     assert min(facade_d) == pytest.approx(20.0) and max(facade_d) == pytest.approx(40.0)
+
+
+def test_bad_ground_truth_files_are_named(tmp_path):
+    with pytest.raises(DatasetError, match="ground_truth.json: cannot read synthetic ground-truth file"):
+        load_ground_truth(tmp_path)
+    p = tmp_path / "truth.json"
+    p.write_text("{not json")
+    with pytest.raises(DatasetError, match="truth.json: not valid JSON"):
+        load_ground_truth(p)
+    p.write_text(json.dumps({"schema": "rgbt.calibration/1"}))
+    with pytest.raises(DatasetError, match="truth.json: not an rgbt synthetic ground-truth file"):
+        load_ground_truth(p)
+    p.write_text(json.dumps({"schema": "rgbt.synthetic-truth/1", "images": [{"ids": [1]}]}))
+    with pytest.raises(DatasetError, match="truth.json: malformed synthetic ground truth"):
+        load_ground_truth(p)

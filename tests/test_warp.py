@@ -12,6 +12,7 @@ import torch
 
 from rgbt.calibration import CameraModel, Extrinsics, Homography, RigCalibration, save_calibration
 from rgbt.dataset import read_rgb
+from rgbt.errors import CalibrationError, WarpInputError
 from rgbt.synthetic import make_rig, rotation_matrix
 from rgbt.warp import RGBTWarp, distort_pixels, input_scale, pixels_to_grid
 
@@ -97,6 +98,14 @@ def test_input_scale():
     assert input_scale((10, 10), (2400, 1800), 0.25) == (0.25, 0.25)
     with pytest.raises(ValueError, match="aspect ratio"):
         input_scale((1800, 2400), (2400, 1800))
+    with pytest.raises(WarpInputError, match="1800x2400 but the calibration is for 2400x1800"):
+        input_scale((1800, 2400), (2400, 1800))
+
+
+def test_more_than_14_distortion_coefficients_is_a_calibration_error():
+    cam = CameraModel((64, 48), [[50, 0, 32], [0, 50, 24], [0, 0, 1]], [0.0] * 15, model="pinhole-rational")
+    with pytest.raises(CalibrationError, match="15 distortion coefficients; at most 14"):
+        distort_pixels(torch.zeros(1, 2, dtype=torch.float64), cam)
 
 
 # ---------------------------------------------------------------------------------------------- pixel convention
