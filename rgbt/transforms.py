@@ -54,6 +54,8 @@ from kornia.augmentation.base import _AugmentationBase
 from kornia.augmentation.container.params import ParamItem
 from kornia.constants import DataKey, Resample
 
+from rgbt.utils.loader import pass_through
+
 __all__ = [
     "RGBTAugment",
     "Normalize",
@@ -427,7 +429,7 @@ def compute_channel_stats(dataset: Any, *, max_samples: int | None = None, valid
     else:
         indices = list(range(n))
     loader = torch.utils.data.DataLoader(dataset, batch_size=None, sampler=indices, num_workers=num_workers,
-                                         collate_fn=_identity,
+                                         collate_fn=pass_through,
                                          multiprocessing_context=mp_context if num_workers > 0 else None)
     count = 0
     mean: torch.Tensor | None = None
@@ -455,10 +457,6 @@ def compute_channel_stats(dataset: Any, *, max_samples: int | None = None, valid
     std = torch.sqrt(m2 / count)
     channels = _CHANNELS if mean.numel() == 4 else tuple(f"C{i}" for i in range(mean.numel()))
     return ChannelStats(tuple(mean.tolist()), tuple(std.tolist()), int(count), len(indices), channels)
-
-
-def _identity(x: Any) -> Any:
-    return x
 
 
 # ---------------------------------------------------------------------------------------------- normalisation

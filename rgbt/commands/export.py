@@ -6,6 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from rgbt.errors import ExportError
+from rgbt.export import dataset_for_export, export_dataset
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The export options (shared with ``scripts/build_dataset.py``)."""
@@ -57,8 +60,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rgbt.export import dataset_for_export, export_dataset
-
     kwargs = {"mask_frame": args.mask_frame, "ignore_index": args.ignore_index}
     if args.thermal_range is not None:
         kwargs["thermal_range"] = tuple(args.thermal_range)
@@ -67,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         masks_dir=args.masks, distance_m=args.distance_m, **kwargs)
     if len(dataset) == 0:
         where = args.manifest if args.manifest is not None else f"{args.rgb} and {args.thermal}"
-        raise ValueError(f"{where}: no RGB/thermal pairs to export ({len(skipped_inputs)} unpaired file(s))")
+        raise ExportError(f"{where}: no RGB/thermal pairs to export ({len(skipped_inputs)} unpaired file(s))")
     result = export_dataset(
         dataset, args.out, samples_per_shard=args.samples_per_shard, num_shards=args.num_shards,
         shard_index=args.shard_index, workers=args.workers, resume=args.resume, overwrite=args.overwrite,

@@ -1,0 +1,53 @@
+"""Export registered RGBT samples as WebDataset tar shards with a manifest, and read them back.
+
+Layout of an export folder::
+
+    OUT/shard-000000.tar     WebDataset shards; per sample KEY.image.pth (torch.save of the float32
+    OUT/shard-000001.tar     (4, H, W) R, G, B, T tensor), KEY.valid.png (0/255), KEY.mask.png (labels,
+    ...                      8- or 16-bit, only with masks) and KEY.json (the sample's meta)
+    OUT/manifest.json        samples, shards (size, sha256), calibration, settings, skipped inputs
+    OUT/calibration.json     a copy of the calibration the samples were warped with
+    OUT/index/plan.json      what the export is (inputs, settings); identical for every job
+    OUT/index/shard-000000.json   one record per finished shard (its samples and skipped inputs)
+
+Work splits deterministically: sample ``i`` of the dataset always lands in tar shard
+``i // samples_per_shard``, and a job run with ``num_shards=N, shard_index=j`` writes the tar shards
+``k`` with ``k % N == j``. Independent jobs (cluster array tasks, separate machines on a shared
+disk) can therefore export one dataset into one folder; each job rewrites ``manifest.json`` under a
+lock when it finishes, and the manifest says whether every shard is there (``"complete"``).
+
+A shard is written to a hidden temporary file, flushed to disk (fsync) and renamed into place, and
+only then is its record written (the same way), so an interrupted run never leaves a partial shard
+under a shard name; ``resume=True`` skips shards whose record and tar are both in place. The same
+inputs give byte-identical shards.
+
+Inputs that cannot be read (corrupt or missing files, a twin that does not exist) are skipped and
+named, with the reason, in the shard records and in ``manifest.json``; the export goes on.
+
+Modules: ``plan`` (the plan, which shards a job writes), ``inputs`` (the dataset and its input records),
+``encode`` (a sample's files), ``writer`` (atomic shard and file writes, the lock), ``folder`` (what a
+folder holds), ``manifest`` (the JSON export manifest), ``reader`` (reading back), ``run`` (``export_dataset``).
+"""
+
+from rgbt.errors import ExportError
+from rgbt.export.inputs import dataset_for_export
+from rgbt.export.manifest import read_export_manifest, read_manifest, write_manifest
+from rgbt.export.plan import EXPORT_SCHEMA, shards_of_job
+from rgbt.export.reader import decode_sample, iter_shards, load_shard, shard_paths
+from rgbt.export.run import ExportResult, export_dataset
+
+__all__ = [
+    "EXPORT_SCHEMA",
+    "ExportError",
+    "ExportResult",
+    "export_dataset",
+    "dataset_for_export",
+    "write_manifest",
+    "read_manifest",
+    "read_export_manifest",
+    "shard_paths",
+    "decode_sample",
+    "iter_shards",
+    "load_shard",
+    "shards_of_job",
+]

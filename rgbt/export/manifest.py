@@ -1,0 +1,101 @@
+"""The JSON export manifest ``OUT/manifest.json``: rebuilt from the plan and the finished shards, read back.
+
+Not to be confused with the CSV *pair* manifests (rgb, thermal[, mask][, distance_m]) that list an
+export's inputs; those belong to pairing and ``RGBTDataset.from_manifest``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from rgbt.errors import ExportError
+from rgbt.export.folder import _existing, _finished, _read_json
+from rgbt.export.plan import EXPORT_SCHEMA, SHARD_PATTERN
+from rgbt.export.writer import _atomic_write, _locked
+from rgbt.utils import jsonable, read_json_file
+
+__all__ = ["read_export_manifest", "read_manifest", "write_manifest"]
+
+
+def write_manifest(out_dir: str | Path) -> dict[str, Any]:
+    """(Re)build ``OUT/manifest.json`` from the plan and the finished shards' records, under a lock.
+
+    Every job calls it when it finishes; call it yourself to refresh the manifest of a folder that
+    several jobs write. Returns the manifest.
+    """
+    out = Path(out_dir)
+    with _locked(out / "index" / ".lock"):
+        plan = _read_json(out / "index" / "plan.json")
+        if plan is None:
+            raise ExportError(f"{out}: no export plan (index/plan.json); not an rgbt export folder")
+        records, _, _ = _existing(out)
+        inputs = plan["inputs"]
+        shards, samples, skipped, missing = [], [], [], []
+        for k in range(plan["total_shards"]):
+            rec = records.get(k)
+            if not _finished(out, k, rec, plan["plan_hash"]):
+                missing.append(SHARD_PATTERN.format(k))
+                continue
+            assert rec is not None
+            shards.append({"name": rec["shard"], "index": k, "samples": len(rec["samples"]), "bytes": rec["bytes"],
+                           "sha256": rec["sha256"]})
+            for s in rec["samples"]:
+                src = inputs[s["index"]]
+                samples.append({**{x: src[x] for x in ("rgb", "thermal", "mask", "distance_m") if x in src},
+                                "key": s["key"], "index": s["index"], "shard": rec["shard"]})
+            skipped.extend(rec["skipped"])
+        settings = plan["settings"]
+        src = _read_text(out / "index" / "calibration_source.txt")
+        manifest = {
+            "schema": EXPORT_SCHEMA,
+            "plan_hash": plan["plan_hash"],
+            "complete": not missing,
+            "num_samples": len(samples),
+            "num_inputs": plan["num_inputs"],
+            "num_skipped": len(plan["skipped_inputs"]) + len(skipped),
+            "total_shards": plan["total_shards"],
+            "samples_per_shard": settings["samples_per_shard"],
+            "shard_pattern": (f"shard-{{{0:06d}..{plan['total_shards'] - 1:06d}}}.tar"
+                              if plan["total_shards"] else None),
+            "files": {"image.pth": f"torch.save of the {settings['image_dtype']} (4, H, W) tensor R, G, B, T",
+                      "valid.png": "uint8, 255 where both cameras see the pixel",
+                      "mask.png": "integer labels (8- or 16-bit), ignore_index where not valid (with masks only)",
+                      "json": "the sample's meta"},
+            "calibration": {"hash": settings.get("calibration_hash"),
+                            "file": "calibration.json" if (out / "calibration.json").exists() else None,
+                            "source": src},
+            "settings": settings,
+            "shards": shards,
+            "missing_shards": missing,
+            "samples": samples,
+            "skipped": [*plan["skipped_inputs"], *skipped],
+        }
+        _atomic_write(out / "manifest.json", json.dumps(jsonable(manifest), indent=1).encode())
+    return manifest
+
+
+def _read_text(path: Path) -> str | None:
+    try:
+        return path.read_text()
+    except OSError:
+        return None
+
+
+def read_export_manifest(out_dir: str | Path) -> dict[str, Any]:
+    """Load ``OUT/manifest.json`` (or a manifest file) of an export.
+
+    Raises:
+        ExportError: naming the file, when it is missing, unreadable, not JSON or not an export manifest.
+    """
+    p = Path(out_dir)
+    p = p / "manifest.json" if p.is_dir() else p
+    m = read_json_file(p, "export manifest", error=ExportError)
+    schema = m.get("schema") if isinstance(m, dict) else None
+    if schema != EXPORT_SCHEMA:
+        raise ExportError(f"{p}: not an rgbt export manifest (schema {schema!r}, expected {EXPORT_SCHEMA!r})")
+    return m
+
+
+read_manifest = read_export_manifest  # the old name, kept importable from rgbt.export

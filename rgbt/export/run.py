@@ -1,0 +1,247 @@
+"""``export_dataset``: one export job, from checking the folder to the rebuilt manifest.
+
+Steps: check the settings, describe the inputs and make the plan, check what the folder already holds
+(another export, finished shards of this one, leftovers of an interrupted run), write the plan files,
+then read, encode and write this job's pending shards one by one, each shard's record after its tar.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from rgbt.calibration import save_calibration
+from rgbt.errors import ExportError
+from rgbt.export.encode import _IMAGE_DTYPES, _Encoded, _Encoder
+from rgbt.export.folder import _existing, _finished, _read_json
+from rgbt.export.inputs import _describe_inputs
+from rgbt.export.manifest import write_manifest
+from rgbt.export.plan import _TMP_RE, EXPORT_SCHEMA, SHARD_PATTERN, _dumps, _plan_of, _shard_range, shards_of_job
+from rgbt.export.writer import _atomic_write, _ShardWriter
+from rgbt.utils.loader import pass_through
+
+__all__ = ["ExportResult", "export_dataset"]
+
+
+@dataclass
+class ExportResult:
+    """What one export job did. ``exit_code``: 3 when anything in this job's part was skipped, else 0."""
+
+    out_dir: Path
+    manifest: Path
+    shards_written: list[str] = field(default_factory=list)
+    shards_resumed: list[str] = field(default_factory=list)
+    samples_written: int = 0
+    bytes_written: int = 0
+    seconds: float = 0.0
+    skipped: list[dict[str, Any]] = field(default_factory=list)
+    complete: bool = False
+
+    @property
+    def exit_code(self) -> int:
+        return 3 if self.skipped else 0
+
+    @property
+    def samples_per_second(self) -> float:
+        return self.samples_written / self.seconds if self.seconds > 0 else 0.0
+
+
+def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int = 100, num_shards: int = 1,
+                   shard_index: int = 0, workers: int = 0, resume: bool = False, overwrite: bool = False,
+                   image_dtype: str = "float32", skipped_inputs: Sequence[dict[str, Any]] = (),
+                   calibration_source: str | Path | None = None, progress: bool = True,
+                   settings: dict[str, Any] | None = None, mp_context: str | None = "spawn") -> ExportResult:
+    """Write ``dataset``'s samples into WebDataset shards in ``out_dir`` (see ``rgbt.export``).
+
+    Args:
+        dataset: a map-style dataset of sample dicts (``RGBTDataset``; its ``samples`` and
+            ``calibration`` name the inputs and the calibration in the manifest). Apply no random
+            augmentation here: the shards are the registered data.
+        out_dir: the export folder (created).
+        samples_per_shard: samples per tar shard (about 5.2 MB each for a 640x512 float32 sample).
+        num_shards, shard_index: split the work into ``num_shards`` independent jobs; this one writes
+            the tar shards ``k`` with ``k % num_shards == shard_index``.
+        workers: DataLoader worker processes that read and encode samples (0: this process).
+        mp_context: how workers start. ``"spawn"`` (default) gives them a clean process: a forked
+            worker inherits the locks of the parent's OpenCV / OpenMP thread pools and can hang
+            (seen with ``cv2.setNumThreads`` in a forked child after the parent ran OpenCV); it needs
+            a picklable dataset (``RGBTDataset`` is) and costs a second or two per worker to start.
+            ``None`` uses the DataLoader's default (fork on Linux).
+        resume: skip this job's shards that are already finished.
+        overwrite: write this job's shards again even if finished (each is replaced only when its new
+            version is complete), and replace an export of other inputs or settings. Without
+            ``resume`` or ``overwrite``, finding finished shards of this job raises ``ExportError``.
+        image_dtype: ``"float32"`` (lossless) or ``"float16"`` (half the size).
+        skipped_inputs: inputs left out before the dataset was built (``{"path", "reason"}`` each;
+            files without a twin), recorded in the manifest.
+        calibration_source: the calibration file's path, recorded in the manifest.
+        progress: show a tqdm bar.
+        settings: extra settings recorded in the plan (part of what identifies the export).
+
+    Returns:
+        ``ExportResult``; ``exit_code`` is 3 when anything of this job's part (or an input left out
+        before the dataset) was skipped, 0 otherwise.
+
+    Raises:
+        ExportError: an existing export in ``out_dir`` would be overwritten, or bad settings.
+    """
+    _check_settings(resume, overwrite, samples_per_shard, image_dtype, workers)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ExportError(f"{out}: exists and is not a folder")
+    t0 = time.perf_counter()
+    inputs = _describe_inputs(dataset)
+    _check_ignore_index(dataset, inputs)
+    plan = _plan_of(dataset, inputs, samples_per_shard, image_dtype, skipped_inputs, settings or {})
+    mine = shards_of_job(plan["total_shards"], num_shards, shard_index)
+    records, done_mine = _prepare_folder(out, plan, mine, num_shards, shard_index, resume, overwrite)
+    _write_plan_files(out, plan, dataset, calibration_source)
+
+    pending = [k for k in mine if overwrite or k not in done_mine]
+    result = ExportResult(out, out / "manifest.json")
+    result.shards_resumed = [SHARD_PATTERN.format(k) for k in mine if k not in pending]
+    for k in mine:
+        if k not in pending:
+            result.skipped.extend(records[k].get("skipped", []))
+    desc = f"export {out.name}" + (f" [{shard_index}/{num_shards}]" if num_shards > 1 else "")
+    bar = tqdm(total=sum(len(_shard_range(k, len(inputs), samples_per_shard)) for k in pending), desc=desc,
+               unit="sample", disable=not progress, dynamic_ncols=True)
+    try:
+        _write_pending(dataset, out, plan, inputs, pending, result, bar, samples_per_shard=samples_per_shard,
+                       image_dtype=image_dtype, workers=workers, mp_context=mp_context)
+    finally:
+        bar.close()
+    result.skipped = [*plan["skipped_inputs"], *result.skipped]
+    result.seconds = time.perf_counter() - t0
+    manifest = write_manifest(out)
+    result.complete = bool(manifest["complete"])
+    return result
+
+
+def _check_settings(resume: bool, overwrite: bool, samples_per_shard: int, image_dtype: str, workers: int) -> None:
+    if resume and overwrite:
+        raise ExportError("pass either resume or overwrite, not both")
+    if samples_per_shard < 1:
+        raise ExportError(f"samples_per_shard must be >= 1, got {samples_per_shard}")
+    if image_dtype not in _IMAGE_DTYPES:
+        raise ExportError(f"image_dtype must be one of {', '.join(_IMAGE_DTYPES)}, got {image_dtype!r}")
+    if workers < 0:
+        raise ExportError(f"workers must be >= 0, got {workers}")
+
+
+def _check_ignore_index(dataset: Any, inputs: list[dict[str, Any]]) -> None:
+    """Masks are stored as PNGs: the label of pixels outside the valid region must fit one."""
+    ignore = getattr(dataset, "ignore_index", None)
+    if ignore is not None and any("mask" in r for r in inputs) and not 0 <= int(ignore) <= 65535:
+        raise ExportError(f"ignore_index {ignore} cannot be stored in a PNG mask (0..65535); use e.g. 255 and "
+                          "map it at training time")
+
+
+def _prepare_folder(out: Path, plan: dict[str, Any], mine: list[int], num_shards: int, shard_index: int,
+                    resume: bool, overwrite: bool) -> tuple[dict[int, dict[str, Any]], list[int]]:
+    """Refuse to destroy what ``out`` holds unless asked; clear this job's leftovers.
+
+    Returns the shard records found and this job's shards that are already finished.
+    """
+    total = plan["total_shards"]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "index").mkdir(exist_ok=True)
+    records, tars, temps = _existing(out)
+    old_plan = _read_json(out / "index" / "plan.json")
+    same_plan = old_plan is not None and old_plan.get("plan_hash") == plan["plan_hash"]
+    foreign = (old_plan is not None and not same_plan) or (old_plan is None and (tars or records
+                                                                                   or (out / "manifest.json").exists()))
+    if foreign and not overwrite:
+        what = (f"an export of other inputs or settings (plan {old_plan.get('plan_hash')})" if old_plan
+                else "shards or a manifest not written by this export")
+        raise ExportError(f"{out}: holds {what}; choose another output folder, or pass --overwrite to replace it")
+    done_mine = [k for k in mine if _finished(out, k, records.get(k), plan["plan_hash"])]
+    if done_mine and not (resume or overwrite):
+        names = ", ".join(SHARD_PATTERN.format(k) for k in done_mine[:3]) + (", ..." if len(done_mine) > 3 else "")
+        raise ExportError(f"{out}: already holds {len(done_mine)} finished shard(s) of this export ({names}); "
+                          "pass --resume to keep them and write the rest, or --overwrite to write them again")
+    # Leftovers of an interrupted run of this job (never another job's: those belong to other shards).
+    for f in temps:
+        m = _TMP_RE.match(f.name)
+        if m and int(m.group(1)) % num_shards == shard_index:
+            with contextlib.suppress(OSError):
+                f.unlink()
+    if foreign and overwrite:
+        # Replace the other export's shards that this job owns; other jobs replace theirs.
+        for k in sorted(set(records) | tars):
+            if k % num_shards == shard_index and (k >= total
+                                                  or records.get(k, {}).get("plan_hash") != plan["plan_hash"]):
+                for f in (out / SHARD_PATTERN.format(k), out / "index" / f"shard-{k:06d}.json"):
+                    with contextlib.suppress(FileNotFoundError):
+                        f.unlink()
+                records.pop(k, None)
+    return records, done_mine
+
+
+def _write_plan_files(out: Path, plan: dict[str, Any], dataset: Any, calibration_source: str | Path | None) -> None:
+    """``index/plan.json``, a copy of the calibration, and where the calibration came from."""
+    _atomic_write(out / "index" / "plan.json", _dumps(plan))
+    cal = getattr(dataset, "calibration", None)
+    if cal is not None:
+        save_calibration(cal, out / "calibration.json")
+    if calibration_source is not None:
+        _atomic_write(out / "index" / "calibration_source.txt", str(calibration_source).encode())
+
+
+def _write_pending(dataset: Any, out: Path, plan: dict[str, Any], inputs: list[dict[str, Any]], pending: list[int],
+                   result: ExportResult, bar: Any, *, samples_per_shard: int, image_dtype: str, workers: int,
+                   mp_context: str | None) -> None:
+    """Read and encode the samples of the ``pending`` shards in order (in ``workers`` processes) and write them."""
+    per = samples_per_shard
+    n = len(inputs)
+    keys = [r["key"] for r in inputs]
+    order = [i for k in pending for i in _shard_range(k, n, per)]
+    encoder = _Encoder(dataset, keys, _IMAGE_DTYPES[image_dtype])
+    loader = torch.utils.data.DataLoader(encoder, batch_size=None, sampler=order, num_workers=workers,
+                                         collate_fn=pass_through, persistent_workers=False,
+                                         multiprocessing_context=mp_context if workers > 0 and order else None)
+    stream = iter(loader)
+    try:
+        for k in pending:
+            record = _write_shard(out, k, _shard_range(k, n, per), stream, inputs, plan["plan_hash"], bar)
+            _atomic_write(out / "index" / f"shard-{k:06d}.json", _dumps(record))
+            result.shards_written.append(record["shard"])
+            result.samples_written += len(record["samples"])
+            result.bytes_written += record["bytes"]
+            result.skipped.extend(record["skipped"])
+    finally:
+        del stream
+
+
+def _write_shard(out: Path, k: int, indices: range, stream: Iterator[_Encoded], inputs: list[dict[str, Any]],
+                 plan_hash: str, bar: Any) -> dict[str, Any]:
+    """Write tar shard ``k`` from the next encoded samples of ``stream``; returns its record."""
+    name = SHARD_PATTERN.format(k)
+    writer = _ShardWriter(out / name)
+    samples, skipped = [], []
+    try:
+        for i in indices:
+            enc = next(stream)
+            if enc.index != i:  # the DataLoader keeps the sampler's order
+                raise RuntimeError(f"export got sample {enc.index}, expected {i}")
+            if enc.files is None:
+                skipped.append({**{x: inputs[i][x] for x in ("rgb", "thermal", "mask") if x in inputs[i]},
+                                "index": i, "reason": enc.reason, "stage": "read", "shard": name})
+            else:
+                for ext, data in enc.files.items():
+                    writer.add(f"{inputs[i]['key']}.{ext}", data)
+                samples.append({"key": inputs[i]["key"], "index": i})
+            bar.update(1)
+        size, sha = writer.commit()
+    except BaseException:
+        writer.abort()
+        raise
+    return {"schema": EXPORT_SCHEMA, "plan_hash": plan_hash, "shard": name, "index": k,
+            "bytes": size, "sha256": sha, "samples": samples, "skipped": skipped}
