@@ -5,10 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rgbt.board import load_board
+from rgbt.detect import detect_files
+from rgbt.intrinsics import MODELS, IntrinsicsError, calibrate_camera, format_report, save_camera
+from rgbt.utils import IMAGE_SUFFIXES
+from rgbt.utils import list_images as _list_image_files
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from rgbt.intrinsics import MODELS
-
     p = sub.add_parser(
         "calibrate-camera",
         help="calibrate one camera (intrinsics and distortion) from a folder of board images",
@@ -32,23 +36,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def list_images(folder: Path) -> list[Path]:
-    """Image files directly in ``folder``, sorted by name; a clear error when there are none."""
-    from rgbt.intrinsics import IntrinsicsError
-    from rgbt.io import IMAGE_SUFFIXES
-
-    if not folder.is_dir():
-        raise IntrinsicsError(f"{folder}: not a folder of images")
-    paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    """Image files directly in ``folder`` (``rgbt.utils.list_images``), sorted by name; a clear error when there
+    are none."""
+    paths = _list_image_files(folder, missing=lambda p: IntrinsicsError(f"{p}: not a folder of images"))
     if not paths:
         raise IntrinsicsError(f"{folder}: no images found (looked for {', '.join(IMAGE_SUFFIXES)})")
     return paths
 
 
 def run(args: argparse.Namespace) -> int:
-    from rgbt.board import load_board
-    from rgbt.detect import detect_files
-    from rgbt.intrinsics import calibrate_camera, format_report, save_camera
-
     board = load_board(args.board)
     paths = list_images(args.images)
     detections, unreadable = detect_files(paths, board, camera=args.camera, progress=not args.no_progress)

@@ -1,0 +1,46 @@
+"""One camera's calibration from many views of a board: models, outlier views, uncertainty, coverage.
+
+Data flow, top to bottom:
+
+1. ``views``: each input (a ``Detections``, an unreadable image reported by ``detect_files``,
+   or a plain ``(keys, uv[, path])`` tuple) becomes a view of keypoints matched to board points; views
+   with too few points or with all tags on one line are skipped with a reason.
+2. ``fit``: OpenCV's own planar initialisation is poor under strong distortion, so the focal length
+   is first estimated from homographies, several focal guesses are refined with a 2-parameter model
+   (f, k1), and the best one seeds the full model (``cv2.calibrateCameraExtended`` for pinhole models,
+   ``cv2.fisheye.calibrate`` for Kannala-Brandt; a view the fisheye solver refuses is dropped with the
+   solver's reason).
+3. ``rejection``: the worst view far above the median (median + k·MAD, with a floor) is dropped, then
+   single corners with large residuals, refitting after each step.
+4. ``uncertainty`` (OpenCV's for pinhole; for fisheye the same Gauss-Newton estimate from the
+   ``cv2.fisheye.projectPoints`` Jacobian), ``coverage`` of an image grid and of the frame's four corners,
+   and warnings in plain words (``report``).
+
+``api.calibrate_camera`` runs the steps; ``result`` holds what it returns (and ``format_report``);
+``files`` reads and writes one-camera JSON files. Pixels follow OpenCV's convention (centre of the
+top-left pixel = (0, 0)).
+"""
+
+from rgbt.errors import IntrinsicsError, TooFewViewsError
+from rgbt.intrinsics.api import calibrate_camera
+from rgbt.intrinsics.coverage import image_coverage
+from rgbt.intrinsics.files import load_camera, save_camera
+from rgbt.intrinsics.fit import MODELS
+from rgbt.intrinsics.result import CameraCalibrationResult, Coverage, RejectedCorner, ViewReport, format_report
+from rgbt.intrinsics.uncertainty import parameter_std_from_jacobian
+
+__all__ = [
+    "MODELS",
+    "IntrinsicsError",
+    "TooFewViewsError",
+    "ViewReport",
+    "RejectedCorner",
+    "Coverage",
+    "CameraCalibrationResult",
+    "calibrate_camera",
+    "image_coverage",
+    "parameter_std_from_jacobian",
+    "format_report",
+    "load_camera",
+    "save_camera",
+]
