@@ -39,7 +39,11 @@ from typing import Any
 import numpy as np
 import torch
 from kornia.augmentation import (
+    AugmentationBase2D,
+    AugmentationBase3D,
     AugmentationSequential,
+    GeometricAugmentationBase2D,
+    IntensityAugmentationBase2D,
     RandomAffine,
     RandomBrightness,
     RandomContrast,
@@ -50,9 +54,9 @@ from kornia.augmentation import (
     RandomResizedCrop,
     RandomSaturation,
 )
-from kornia.augmentation.base import _AugmentationBase
 from kornia.augmentation.container.params import ParamItem
 from kornia.constants import DataKey, Resample
+from tqdm import tqdm
 
 from rgbt.utils.loader import pass_through
 
@@ -190,14 +194,18 @@ def _matrix(container: AugmentationSequential) -> torch.Tensor | None:
     return m.detach().clone() if isinstance(m, torch.Tensor) else None
 
 
-def _check_modules(modules: Sequence[Any], what: str, base: str) -> list[Any]:
+def _check_modules(modules: Sequence[Any], what: str, base: type) -> list[Any]:
+    """The modules of one list, checked: kornia augmentations of the ``base`` kind (or ``AugmentationSequential``).
+
+    Kornia augmentations that are neither geometric nor intensity 2-D ones (``RandomElasticTransform``,
+    ``RandomFisheye``, ``RandomThinPlateSpline``, the 3-D ones) belong in neither list and are refused.
+    """
     out = list(modules)
     for m in out:
-        if not isinstance(m, (_AugmentationBase, AugmentationSequential)):
+        if not isinstance(m, (AugmentationBase2D, AugmentationBase3D, AugmentationSequential)):
             raise TypeError(f"{what} augmentations must be kornia augmentation modules, got {type(m).__name__}")
-        names = {c.__name__ for c in type(m).__mro__}
-        if isinstance(m, _AugmentationBase) and base not in names:
-            kind = "geometric" if base == "GeometricAugmentationBase2D" else "intensity"
+        if not isinstance(m, (base, AugmentationSequential)):
+            kind = "geometric" if base is GeometricAugmentationBase2D else "intensity"
             raise TypeError(f"{type(m).__name__} is not a {kind} augmentation; pass it in the "
                             f"{'photometric' if kind == 'geometric' else 'geometric'} list instead")
     return out
@@ -239,9 +247,9 @@ class RGBTAugment(torch.nn.Module):
                  thermal: Sequence[Any] = (), rgb_channels: int = 3, ignore_index: int = DEFAULT_IGNORE_INDEX,
                  seed: int | None = None, clamp_rgb: bool = True, zero_invalid: bool = True) -> None:
         super().__init__()
-        geo = _check_modules(geometric, "geometric", "GeometricAugmentationBase2D")
-        pho = _check_modules(photometric, "photometric", "IntensityAugmentationBase2D")
-        thm = _check_modules(thermal, "thermal", "IntensityAugmentationBase2D")
+        geo = _check_modules(geometric, "geometric", GeometricAugmentationBase2D)
+        pho = _check_modules(photometric, "photometric", IntensityAugmentationBase2D)
+        thm = _check_modules(thermal, "thermal", IntensityAugmentationBase2D)
         if rgb_channels < 0:
             raise ValueError(f"rgb_channels must be >= 0, got {rgb_channels}")
         self.geometric = AugmentationSequential(
@@ -419,8 +427,6 @@ def compute_channel_stats(dataset: Any, *, max_samples: int | None = None, valid
         mp_context: how workers start (``"spawn"``: clean processes, safe after OpenCV ran in this
             one; None: the DataLoader default, fork on Linux).
     """
-    from tqdm import tqdm
-
     n = len(dataset)
     if n == 0:
         raise ValueError("cannot compute channel statistics of an empty dataset")
