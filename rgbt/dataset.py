@@ -22,10 +22,13 @@ import torch
 from PIL import Image
 
 from rgbt.calibration import RigCalibration, load_calibration
+from rgbt.errors import DatasetError, DatasetNotFoundError
 from rgbt.io import IMAGE_SUFFIXES, ImageReadError, read_image, read_thermal
+from rgbt.utils import list_images
 from rgbt.warp import RGBTWarp, input_scale
 
-__all__ = ["RGBTDataset", "RGBTPair", "IMAGE_EXTENSIONS", "read_rgb", "read_thermal_unit", "dct_reduction"]
+__all__ = ["RGBTDataset", "RGBTPair", "IMAGE_EXTENSIONS", "read_rgb", "read_thermal_unit", "dct_reduction",
+           "DatasetError", "DatasetNotFoundError"]
 
 IMAGE_EXTENSIONS = IMAGE_SUFFIXES  # one list of image endings for the whole package (rgbt.io)
 _DCT_FACTORS = (8, 4, 2, 1)
@@ -114,7 +117,8 @@ def read_thermal_unit(path: str | Path, thermal_range: tuple[float, float] | Non
         ``(image (h, w) float32, (lo, hi) used, info from rgbt.io.read_thermal)``.
 
     Raises:
-        ImageReadError: missing or corrupt file. ValueError: float data without ``thermal_range``.
+        ImageReadError: missing or corrupt file. DatasetError (a ValueError): float data without
+        ``thermal_range``, or a range with ``hi <= lo``.
     """
     raw, info = read_thermal(path, mode)
     if thermal_range is not None:
@@ -126,10 +130,10 @@ def read_thermal_unit(path: str | Path, thermal_range: tuple[float, float] | Non
     elif info.get("source") == "palette":
         lo, hi = 0.0, 1.0
     else:
-        raise ValueError(f"{path}: {raw.dtype} thermal data ({info.get('units', 'values')}) needs "
+        raise DatasetError(f"{path}: {raw.dtype} thermal data ({info.get('units', 'values')}) needs "
                          "thermal_range=(lo, hi) to be scaled to [0, 1]")
     if not hi > lo:
-        raise ValueError(f"thermal_range must have hi > lo, got ({lo}, {hi})")
+        raise DatasetError(f"thermal_range must have hi > lo, got ({lo}, {hi})")
     img = raw.astype(np.float32)
     if lo != 0.0:
         img -= np.float32(lo)
@@ -139,14 +143,11 @@ def read_thermal_unit(path: str | Path, thermal_range: tuple[float, float] | Non
 
 # ---------------------------------------------------------------------------------------------- pairing
 def _masks_by_stem(folder: Path) -> dict[str, Path]:
-    if not folder.is_dir():
-        raise FileNotFoundError(f"{folder}: no such folder")
+    """The mask files of ``folder`` (``rgbt.utils.list_images``) by file stem; two masks of one stem are refused."""
     by_stem: dict[str, Path] = {}
-    for f in sorted(folder.iterdir()):
-        if not f.is_file() or f.suffix.lower() not in IMAGE_EXTENSIONS or f.name.startswith("."):
-            continue
+    for f in list_images(folder, IMAGE_EXTENSIONS, missing=lambda p: DatasetNotFoundError(f"{p}: no such folder")):
         if f.stem in by_stem:
-            raise ValueError(f"{folder}: two masks share the name {f.stem!r} ({by_stem[f.stem].name}, {f.name}); "
+            raise DatasetError(f"{folder}: two masks share the name {f.stem!r} ({by_stem[f.stem].name}, {f.name}); "
                              "keep one per stem")
         by_stem[f.stem] = f
     return by_stem
@@ -241,11 +242,11 @@ class RGBTDataset(torch.utils.data.Dataset):
         with_mask = {s.mask is not None for s in self.samples}
         if len(with_mask) > 1:
             missing = next(s for s in self.samples if s.mask is None)
-            raise ValueError(f"some samples have masks and some do not (e.g. {missing.rgb}); give all or none")
+            raise DatasetError(f"some samples have masks and some do not (e.g. {missing.rgb}); give all or none")
         if mask_frame not in ("thermal", "rgb"):
             raise ValueError(f"mask_frame must be 'thermal' or 'rgb', got {mask_frame!r}")
         if thermal_range is not None and not float(thermal_range[1]) > float(thermal_range[0]):
-            raise ValueError(f"thermal_range must be (lo, hi) with hi > lo, got {thermal_range}")
+            raise DatasetError(f"thermal_range must be (lo, hi) with hi > lo, got {thermal_range}")
         self.distance_m = distance_m
         self.transforms = transforms
         self.thermal_range = None if thermal_range is None else (float(thermal_range[0]), float(thermal_range[1]))
@@ -308,26 +309,26 @@ class RGBTDataset(torch.utils.data.Dataset):
         try:
             text = path.read_text(encoding="utf-8-sig")
         except OSError as e:
-            raise FileNotFoundError(f"{path}: cannot read manifest ({e.strerror or e})") from None
+            raise DatasetNotFoundError(f"{path}: cannot read manifest ({e.strerror or e})") from None
         reader = csv.DictReader(io.StringIO(text))
         cols = [c.strip() for c in (reader.fieldnames or [])]
         missing = [c for c in ("rgb", "thermal") if c not in cols]
         if missing:
-            raise ValueError(f"{path}: manifest needs columns rgb, thermal (missing {', '.join(missing)}; "
+            raise DatasetError(f"{path}: manifest needs columns rgb, thermal (missing {', '.join(missing)}; "
                              f"found {', '.join(cols) or 'no header'})")
         base = path.parent
         items = []
         for line, row in enumerate(reader, start=2):
             row = {(k or "").strip(): (v or "").strip() for k, v in row.items()}
             if not row.get("rgb") or not row.get("thermal"):
-                raise ValueError(f"{path}:{line}: empty rgb or thermal path")
+                raise DatasetError(f"{path}:{line}: empty rgb or thermal path")
             dist = row.get("distance_m", "")
             try:
                 d = float(dist) if dist else None
             except ValueError:
-                raise ValueError(f"{path}:{line}: distance_m {dist!r} is not a number") from None
+                raise DatasetError(f"{path}:{line}: distance_m {dist!r} is not a number") from None
             if d is not None and not d > 0:
-                raise ValueError(f"{path}:{line}: distance_m must be positive, got {d}")
+                raise DatasetError(f"{path}:{line}: distance_m must be positive, got {d}")
             mask = base / row["mask"] if row.get("mask") else None
             items.append(RGBTPair(base / row["rgb"], base / row["thermal"], mask, d))
         return cls(items, calibration, distance_m=distance_m, transforms=transforms, **kwargs)

@@ -85,6 +85,11 @@ class PlotDependencyError(MissingDependencyError):
 
 
 # ---- errors added by the export/intrinsics/dataset work (keep this block separate) ----
+class DatasetNotFoundError(DatasetError, FileNotFoundError):
+    """A dataset folder (masks) or CSV manifest that does not exist or cannot be read. Names the path."""
+
+
+__all__ += ["DatasetNotFoundError"]
 
 
 # ---- errors added by the rig/pairing/pipeline work (keep this block separate) ----
