@@ -4,3 +4,212 @@ Import as ``from helpers import ...`` (pytest puts tests/ on sys.path through te
 """
 
 from __future__ import annotations
+
+# --- export/intrinsics/dataset
+import hashlib  # noqa: E402
+import math  # noqa: E402
+import os  # noqa: E402
+import shutil  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from rgbt.calibration import CameraModel, save_calibration  # noqa: E402
+from rgbt.dataset import RGBTDataset  # noqa: E402
+from rgbt.intrinsics import CameraCalibrationResult  # noqa: E402
+from rgbt.synthetic import generate_dataset, make_rig, rotation_matrix  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+# ---- export: a small rendered flight, clean and dirty copies
+EXPORT_RIG = {"rgb_size": (800, 600), "thermal_size": (160, 128)}
+_EXPORT_DATA: dict[str, Path] = {}
+
+
+def export_data(tmp_path_factory) -> Path:
+    """clean/ (3 pairs + masks), dirty/ (3 pairs, a truncated JPEG with its twin, an RGB without twin).
+
+    Rendered once per test session (the export test files share it; none writes into it).
+    """
+    key = str(tmp_path_factory.getbasetemp())
+    if key in _EXPORT_DATA:
+        return _EXPORT_DATA[key]
+    root = tmp_path_factory.mktemp("export")
+    flight = generate_dataset(root / "flight", n_board=0, n_facade=3, seed=0, progress=False, **EXPORT_RIG)
+    save_calibration(make_rig(seed=0, **EXPORT_RIG).calibration(distance_m=30.0), root / "calibration.json")
+    for kind in ("clean", "dirty"):
+        shutil.copytree(flight / "facade/rgb", root / kind / "rgb")
+        shutil.copytree(flight / "facade/thermal", root / kind / "thermal")
+    jpeg = (root / "dirty/rgb/scene_000.jpg").read_bytes()
+    (root / "dirty/rgb/scene_003.jpg").write_bytes(jpeg[:3000])  # truncated mid-scan
+    shutil.copy(root / "dirty/thermal/scene_000.png", root / "dirty/thermal/scene_003.png")
+    shutil.copy(root / "dirty/rgb/scene_001.jpg", root / "dirty/rgb/scene_004.jpg")  # no thermal twin
+    (root / "clean/masks").mkdir()
+    yy, xx = np.mgrid[0:128, 0:160]
+    for i in range(3):
+        cv2.imwrite(str(root / f"clean/masks/scene_{i:03d}.png"), ((yy // 32 + xx // 40 + i) % 5).astype(np.uint8))
+    _EXPORT_DATA[key] = root
+    return root
+
+
+def export_source(data: Path, kind: str = "clean", **kw) -> RGBTDataset:
+    """The dataset of ``data/kind`` (``export_data``) at 30 m."""
+    return RGBTDataset.from_folders(data / kind / "rgb", data / kind / "thermal", calibration=data / "calibration.json",
+                                    distance_m=30.0, **kw)
+
+
+def six_samples(data: Path) -> RGBTDataset:
+    """The three clean pairs twice: six samples."""
+    base = export_source(data)
+    return RGBTDataset(base.samples * 2, data / "calibration.json", distance_m=30.0)
+
+
+def sha256_of(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def shard_shas(out: Path) -> dict[str, str]:
+    """sha256 of every tar shard in an export folder, by name."""
+    return {p.name: sha256_of(p) for p in sorted(out.glob("shard-*.tar"))}
+
+
+def hidden_files(out: Path) -> list[Path]:
+    """Hidden files left in an export folder (temporaries), the manifest lock aside."""
+    return [p for p in out.rglob(".*") if p.name != ".lock"]
+
+
+class InterruptedDataset(torch.utils.data.Dataset):
+    """The same dataset (same plan), but it raises at one index, or kills its own process there."""
+
+    def __init__(self, ds, at: int, kill: bool = False):
+        self._ds, self._at, self._kill = ds, at, kill
+
+    def __getattr__(self, name):
+        return getattr(self.__dict__["_ds"], name)
+
+    def __len__(self):
+        return len(self._ds)
+
+    def __getitem__(self, i):
+        if i == self._at:
+            if self._kill:
+                os.kill(os.getpid(), 9)
+            raise RuntimeError(f"interrupted at sample {i}")
+        return self._ds[i]
+
+
+# ---- intrinsics: synthetic views of a board
+FOCAL_TOL = {"rgb": 0.002, "thermal": 0.004}
+
+
+def aim_points(n: int, rng: np.random.Generator) -> list[tuple[float, float]]:
+    """Fractions of the frame to aim the board at: a 3x3 stratification plus the four corners."""
+    cells = [(i, j) for i in range(3) for j in range(3)]
+    corners = [(0.03, 0.03), (0.97, 0.03), (0.03, 0.97), (0.97, 0.97)]
+    out = []
+    for k in range(n):
+        if k % 4 == 1:
+            out.append(corners[(k // 4) % 4])
+        else:
+            i, j = cells[rng.integers(9)]
+            out.append(((j + rng.uniform(0.1, 0.9)) / 3, (i + rng.uniform(0.1, 0.9)) / 3))
+    return out
+
+
+def board_poses(cam: CameraModel, board, n: int, rng: np.random.Generator, distance=(1.2, 2.6),
+                max_tilt_deg: float = 45.0, aims=None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Board->camera poses: board centre on the ray through an aim pixel, 1.2-2.6 m, tilts up to 45 deg."""
+    w, h = cam.image_size
+    centre = np.array([*np.asarray(board.size_m) / 2, 0.0])
+    poses = []
+    for fu, fv in aims or aim_points(n, rng):
+        ray = cam.undistort_points(np.array([[fu * (w - 1), fv * (h - 1)]]), to_normalized=True)[0]
+        X = np.array([ray[0], ray[1], 1.0]) * rng.uniform(*distance)
+        tilt = math.radians(max_tilt_deg) * math.sqrt(rng.uniform(0, 1))
+        phi = rng.uniform(0, 2 * math.pi)
+        R = rotation_matrix(tilt * math.sin(phi), tilt * math.cos(phi), math.radians(rng.uniform(-25, 25)))
+        poses.append((R, X - R @ centre))
+    return poses
+
+
+def observe(cam: CameraModel, board, pose, rng: np.random.Generator, noise_px: float, border: float = 4.0):
+    """Keys and noisy pixels of the tag corners of every tag fully inside the frame (partial boards)."""
+    R, t = pose
+    keys = (board.tag_ids[:, None] * 5 + np.arange(4)).reshape(-1)
+    Xc = board.keypoint_positions(keys) @ R.T + t
+    uv = cam.project(Xc)
+    w, h = cam.image_size
+    inside = ((uv[:, 0] >= border) & (uv[:, 0] <= w - 1 - border) & (uv[:, 1] >= border)
+              & (uv[:, 1] <= h - 1 - border) & (Xc[:, 2] > 0))
+    # Beyond the lens model's valid field a barrel polynomial folds back: such points are not seen.
+    back = cam.undistort_points(uv, to_normalized=True)
+    inside &= np.linalg.norm(back - Xc[:, :2] / Xc[:, 2:3], axis=1) < 1e-6
+    keep = np.repeat(inside.reshape(-1, 4).all(axis=1), 4)
+    return keys[keep], uv[keep] + rng.normal(0.0, noise_px, (int(keep.sum()), 2))
+
+
+def make_views(cam, board, n=24, seed=0, noise_px=0.25, with_poses=False, **pose_kw):
+    """Noisy exact projections of ``n`` board views (those with at least 8 points), optionally with poses."""
+    rng = np.random.default_rng(seed)
+    poses = board_poses(cam, board, n, rng, **pose_kw)
+    views = [observe(cam, board, p, rng, noise_px) for p in poses]
+    keep = [i for i, v in enumerate(views) if len(v[0]) >= 8]
+    if with_poses:
+        return [views[i] for i in keep], [poses[i] for i in keep]
+    return [views[i] for i in keep]
+
+
+def views_by_camera_of(rig) -> dict[str, list]:
+    """24 views (seed 1, 0.25 px noise) of the rig's board by each of its cameras."""
+    return {name: make_views(camera_of(rig, name), rig.board, n=24, seed=1, noise_px=0.25)
+            for name in ("rgb", "thermal")}
+
+
+def interior(cells: np.ndarray) -> np.ndarray:
+    """Covered cells without the outer ring of the grid."""
+    inner = np.zeros_like(cells)
+    inner[1:-1, 1:-1] = True
+    return inner & cells
+
+
+def camera_of(rig, name: str) -> CameraModel:
+    return rig.rgb if name == "rgb" else rig.thermal
+
+
+def focal_errors(result: CameraCalibrationResult, truth: CameraModel) -> np.ndarray:
+    K = result.camera.K
+    return np.abs(np.array([K[0, 0] / truth.K[0, 0], K[1, 1] / truth.K[1, 1]]) - 1)
+
+
+def max_model_difference_px(fit: CameraModel, truth: CameraModel, coverage_cells: np.ndarray) -> float:
+    """Largest pixel disagreement of the two models on rays through the covered part of the frame.
+
+    As in mrcal, the two camera frames may differ by a small rotation (a principal-point error is
+    mostly absorbed by the board poses), so the best-aligning rotation is fitted first.
+    """
+    from scipy.optimize import least_squares
+
+    w, h = truth.image_size
+    gr, gc = coverage_cells.shape
+    uu, vv = np.meshgrid(np.linspace(0, w - 1, 4 * gc), np.linspace(0, h - 1, 4 * gr))
+    g = np.stack([uu.ravel(), vv.ravel()], axis=1)
+    cell = (np.minimum((g[:, 1] / h * gr).astype(int), gr - 1), np.minimum((g[:, 0] / w * gc).astype(int), gc - 1))
+    g = g[coverage_cells[cell]]
+    rays = truth.undistort_points(g, to_normalized=True)
+    rays = np.c_[rays, np.ones(len(rays))]
+
+    def diff(rvec):
+        return (fit.project(rays @ cv2.Rodrigues(rvec)[0].T) - g).ravel()
+
+    best = least_squares(diff, np.zeros(3), x_scale=1e-3)
+    return float(np.max(np.linalg.norm(diff(best.x).reshape(-1, 2), axis=1)))
+
+
+def copy_views(src: Path, dst: Path, n: int) -> Path:
+    """Copy the first ``n`` files of ``src`` (by name) into ``dst``."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for p in sorted(src.iterdir())[:n]:
+        shutil.copy(p, dst / p.name)
+    return dst

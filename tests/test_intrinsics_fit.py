@@ -1,0 +1,179 @@
+"""Fitting one camera (rgbt.intrinsics.fit through calibrate_camera): every model, strong distortion, fisheye."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from helpers import (
+    FOCAL_TOL,
+    camera_of,
+    focal_errors,
+    interior,
+    make_views,
+    max_model_difference_px,
+    views_by_camera_of,
+)
+
+from rgbt.calibration import CameraModel
+from rgbt.intrinsics import calibrate_camera
+from rgbt.intrinsics.fit import _cv_message, _view_named_in
+
+
+@pytest.fixture(scope="module")
+def views_by_camera(rig):
+    return views_by_camera_of(rig)
+
+
+@pytest.fixture(scope="module")
+def thermal_radtan(rig, views_by_camera):
+    return calibrate_camera(views_by_camera["thermal"], rig.board, image_size=rig.thermal.image_size,
+                            name="thermal")
+
+
+@pytest.mark.parametrize("name", ["rgb", "thermal"])
+def test_radtan_recovers_the_synthetic_cameras(rig, views_by_camera, name):
+    truth = camera_of(rig, name)
+    views = views_by_camera[name]
+    res = calibrate_camera(views, rig.board, image_size=truth.image_size)
+    assert res.camera.views_used == len(views) >= 20
+    assert np.all(focal_errors(res, truth) < FOCAL_TOL[name]), (res.camera.K, truth.K)
+    assert np.allclose(res.camera.K[:2, 2], truth.K[:2, 2], atol=0.004 * truth.width)
+    # 0.25 px per axis -> RMS of the 2D residual ~ 0.25 * sqrt(2) = 0.354 px
+    assert 0.30 < res.rms_px < 0.40
+    if name == "thermal":
+        assert res.rms_px <= 0.5
+        assert abs(res.camera.dist_coeffs[0] - truth.dist_coeffs[0]) < 0.03
+    # The fitted lens agrees with the true one to well under a pixel wherever the board went
+    # (the frame's outermost edge included), and to half a pixel inside the outer ring of cells.
+    assert max_model_difference_px(res.camera, truth, res.coverage.cells) < 1.0
+    assert max_model_difference_px(res.camera, truth, interior(res.coverage.cells)) < 0.5
+    assert not res.rejected_views and len(res.rejected_corners) == 0
+    assert res.coverage.fraction == 1.0 and not res.coverage.missing_corners
+    assert not any("corner" in w for w in res.warnings)
+    # The per-view numbers line up with the views and are what the CameraModel carries.
+    assert len(res.per_view_rms_px) == len(res.board_poses) == len(res.view_paths) == len(views)
+    assert res.camera.extra["per_view_rms_px"] == pytest.approx(list(res.per_view_rms_px), abs=1e-5)
+    overall = math.sqrt(sum(np.sum(r ** 2) for r in res.residuals_px) / sum(len(r) for r in res.residuals_px))
+    assert res.rms_px == pytest.approx(overall)
+    # 1-sigma focal uncertainty is small and consistent with the actual error
+    assert 0 < res.std["fx"] < 0.002 * truth.K[0, 0]
+    assert abs(res.camera.K[0, 0] - truth.K[0, 0]) < 5 * res.std["fx"]
+
+
+@pytest.mark.parametrize("model", ["pinhole-radtan", "pinhole-rational", "fisheye"])
+def test_every_model_fits_the_strongly_distorted_thermal_camera(rig, views_by_camera, model):
+    truth = rig.thermal
+    res = calibrate_camera(views_by_camera["thermal"], rig.board, model=model, image_size=truth.image_size)
+    assert res.camera.model == model
+    assert len(res.camera.dist_coeffs) == {"pinhole-radtan": 5, "pinhole-rational": 8, "fisheye": 4}[model]
+    assert np.all(focal_errors(res, truth) < FOCAL_TOL["thermal"])
+    assert res.rms_px <= 0.5
+    assert res.std_method.startswith("cv2.calibrateCameraExtended" if model != "fisheye" else "Gauss-Newton")
+    assert all(np.isfinite(res.std[k]) and res.std[k] > 0 for k in ("fx", "fy", "cx", "cy"))
+    assert np.all(np.isfinite(res.std["dist_coeffs"])) and len(res.std["dist_coeffs"]) == len(res.camera.dist_coeffs)
+
+
+def test_board_poses_are_the_true_ones(rig, thermal_radtan, views_by_camera):
+    views, true_poses = make_views(rig.thermal, rig.board, n=24, seed=1, noise_px=0.25, with_poses=True)
+    assert all(np.array_equal(a[1], b[1]) for a, b in zip(views, views_by_camera["thermal"], strict=True))
+    assert len(thermal_radtan.board_poses) == len(true_poses)
+    for (R, t), idx in zip(thermal_radtan.board_poses, thermal_radtan.view_indices, strict=True):
+        R0, t0 = true_poses[idx]
+        angle = np.degrees(np.linalg.norm(cv2.Rodrigues(R @ R0.T)[0]))
+        assert angle < 0.6  # a principal-point error of ~1 px tilts the frame by ~0.1 deg
+        assert np.linalg.norm(t - t0) < 0.01 * np.linalg.norm(t0)
+
+
+def test_strong_distortion_where_opencv_alone_fails(rig):
+    """k1 = -0.5: OpenCV's planar initialisation converges to a wrong focal length; ours does not."""
+    d = rig.thermal.dist_coeffs.copy()
+    d[0] = -0.5
+    cam = CameraModel(rig.thermal.image_size, rig.thermal.K, d)
+    views = make_views(cam, rig.board, n=20, seed=2, noise_px=0.3, max_tilt_deg=50.0)
+    obj = [rig.board.keypoint_positions(k).reshape(-1, 1, 3) for k, _ in views]
+    img = [uv.reshape(-1, 1, 2) for _, uv in views]
+    rms_cv, K_cv, *_ = cv2.calibrateCamera(obj, img, cam.image_size, None, None)
+    res = calibrate_camera(views, rig.board, image_size=cam.image_size)
+    assert res.rms_px <= rms_cv + 1e-9
+    assert np.all(focal_errors(res, cam) < FOCAL_TOL["thermal"])
+    assert res.rms_px < 0.5
+
+
+def test_rational_camera_matches_opencv(rig):
+    truth = CameraModel((640, 512), [[560.0, 0, 318.2], [0, 561.0, 262.7], [0, 0, 1]],
+                        [0.2, -0.05, 5e-4, -3e-4, 0.0, 0.55, 0.05, 0.0], model="pinhole-rational")
+    views = make_views(truth, rig.board, n=24, seed=3, noise_px=0.25)
+    obj = [rig.board.keypoint_positions(k).reshape(-1, 1, 3) for k, _ in views]
+    img = [uv.reshape(-1, 1, 2) for _, uv in views]
+    rms_cv, K_cv, D_cv, *_ = cv2.calibrateCamera(obj, img, truth.image_size, None, None,
+                                                  flags=cv2.CALIB_RATIONAL_MODEL)
+    res = calibrate_camera(views, rig.board, model="pinhole-rational", image_size=truth.image_size)
+    assert res.rms_px <= rms_cv + 1e-6
+    assert res.rms_px == pytest.approx(rms_cv, abs=0.01)
+    assert np.all(focal_errors(res, truth) < 0.004)
+    # Eight coefficients fit the data but extrapolate wildly at the frame's very edge; inside they agree.
+    assert max_model_difference_px(res.camera, truth, interior(res.coverage.cells)) < 0.5
+
+
+def test_fisheye_camera_matches_opencv(rig):
+    truth = CameraModel((640, 512), [[300.0, 0, 321.3], [0, 300.4, 254.6], [0, 0, 1]],
+                        [0.05, -0.01, 0.002, -0.001], model="fisheye")
+    views = make_views(truth, rig.board, n=24, seed=4, noise_px=0.25, distance=(0.8, 1.8))
+    obj = [rig.board.keypoint_positions(k).reshape(-1, 1, 3) for k, _ in views]
+    img = [uv.reshape(-1, 1, 2) for _, uv in views]
+    flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+    rms_cv, K_cv, D_cv, *_ = cv2.fisheye.calibrate(obj, img, truth.image_size, np.eye(3), np.zeros(4), flags=flags,
+                                                   criteria=(3, 100, 1e-12))
+    res = calibrate_camera(views, rig.board, model="fisheye", image_size=truth.image_size)
+    assert res.rms_px == pytest.approx(rms_cv, abs=1e-4)
+    assert np.allclose(res.camera.K, K_cv, rtol=1e-4, atol=1e-3)
+    assert np.all(focal_errors(res, truth) < 0.004)
+    assert max_model_difference_px(res.camera, truth, res.coverage.cells) < 1.0
+    assert max_model_difference_px(res.camera, truth, interior(res.coverage.cells)) < 0.5
+    assert abs(res.camera.K[0, 0] - truth.K[0, 0]) < 5 * res.std["fx"]
+
+
+def test_opencv_fisheye_error_names_the_view(rig, views_by_camera):
+    """OpenCV's own message for a view it cannot initialise names the view: we rely on that."""
+    views = list(views_by_camera["thermal"][:6])
+    keys, uv = views[0]
+    views.insert(4, (keys, np.tile(uv[:1], (len(uv), 1))))
+    obj = [rig.board.keypoint_positions(k).reshape(-1, 1, 3) for k, _ in views]
+    img = [u.reshape(-1, 1, 2) for _, u in views]
+    with pytest.raises(cv2.error) as e:
+        cv2.fisheye.calibrate(obj, img, (640, 512), np.eye(3), np.zeros(4),
+                              flags=cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW)
+    assert _view_named_in(e.value, len(views)) == 4
+    assert "/" not in _cv_message(e.value) and "in function" not in _cv_message(e.value)
+
+
+@pytest.mark.parametrize("named", [True, False])
+def test_fisheye_drops_a_view_the_solver_refuses(rig, views_by_camera, monkeypatch, named):
+    """A view the fisheye solver refuses is dropped with its reason and the fit goes on."""
+    views = list(views_by_camera["thermal"][:10])
+    keys, uv = views_by_camera["thermal"][12]
+    views.insert(2, (keys, uv, "refused.png"))
+    real = cv2.fisheye.calibrate
+
+    def picky(obj, img, *args, **kw):
+        # OpenCV's behaviour for a view it cannot initialise (its message, verbatim but for the index).
+        for i, p in enumerate(img):
+            if len(p) == len(uv) and np.array_equal(np.asarray(p).reshape(-1, 2), uv):
+                where = f"for input array {i}" if named else ""
+                raise cv2.error(f"OpenCV(5.1.0) /io/opencv/modules/calib/src/fisheye.cpp:1018: error: (-5:Bad "
+                                f"argument) Cannot compute the initial pose {where}: the view is degenerate in "
+                                "function 'CalibrateExtrinsics'")
+        return real(obj, img, *args, **kw)
+
+    monkeypatch.setattr(cv2.fisheye, "calibrate", picky)
+    res = calibrate_camera(views, rig.board, model="fisheye", image_size=rig.thermal.image_size)
+    assert [r.path for r in res.rejected_views] == ["refused.png"]
+    assert "fisheye solver" in res.rejected_views[0].reason
+    if named:
+        assert "Cannot compute the initial pose" in res.rejected_views[0].reason
+    assert res.camera.views_used == 10
+    assert np.all(focal_errors(res, rig.thermal) < 0.01)
+
