@@ -16,6 +16,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from rgbt.calibration import save_calibration
 from rgbt.dataset import RGBTDataset, RGBTPair, dct_reduction, read_rgb, read_thermal_unit
 from rgbt.detect import detect
+from rgbt.errors import DatasetError, DatasetNotFoundError
 from rgbt.io import ImageReadError, read_image
 from rgbt.synthetic import facade_board, make_rig
 from rgbt.warp import RGBTWarp
@@ -246,6 +247,33 @@ def test_errors_name_the_file(folder, tmp_path):
         RGBTDataset([RGBTPair(bad, bad, bad), RGBTPair(bad, bad)], cal)
     with pytest.raises(IndexError):
         dataset(folder)[N_PAIRS]
+
+
+def test_input_errors_are_named(folder, tmp_path):
+    """Bad inputs raise rgbt's named errors (keeping their builtin bases); hidden mask files are ignored."""
+    cal = folder / "calibration.json"
+    with pytest.raises(DatasetNotFoundError, match="no_masks: no such folder") as e:
+        dataset(folder, masks_dir=tmp_path / "no_masks")
+    assert isinstance(e.value, FileNotFoundError) and isinstance(e.value, DatasetError)
+    with pytest.raises(DatasetNotFoundError, match="nope.csv: cannot read manifest"):
+        RGBTDataset.from_manifest(tmp_path / "nope.csv", calibration=cal)
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    for f in sorted((folder / "masks").iterdir()):
+        (masks / f.name).write_bytes(f.read_bytes())
+    (masks / "._0000.png").write_bytes(b"AppleDouble")  # a macOS resource fork: hidden, skipped
+    assert len(dataset(folder, masks_dir=masks).samples) == N_PAIRS
+    (masks / "0001.tiff").write_bytes((masks / "0001.png").read_bytes())
+    with pytest.raises(DatasetError, match="two masks share the name '0001'"):
+        dataset(folder, masks_dir=masks)
+    (tmp_path / "empty.csv").write_text("rgb,thermal\n,a.png\n")
+    with pytest.raises(DatasetError, match=r"empty\.csv:2: empty rgb or thermal path"):
+        RGBTDataset.from_manifest(tmp_path / "empty.csv", calibration=cal)
+    with pytest.raises(DatasetError, match="some samples have masks"):
+        RGBTDataset([(folder / "rgb/0000.jpg", folder / "thermal/0000.png", folder / "masks/0000.png"),
+                     (folder / "rgb/0001.jpg", folder / "thermal/0001.png")], cal)
+    with pytest.raises(DatasetError, match="hi > lo"):
+        RGBTDataset([(folder / "rgb/0000.jpg", folder / "thermal/0000.png")], cal, thermal_range=(5, 1))
 
 
 def test_transforms_applied_last(folder):

@@ -10,7 +10,15 @@ import pytest
 import torch
 from helpers import export_data, export_source
 
-from rgbt.export import decode_sample, export_dataset, iter_shards, read_manifest, shard_paths
+from rgbt.export import (
+    ExportError,
+    decode_sample,
+    export_dataset,
+    iter_shards,
+    read_export_manifest,
+    read_manifest,
+    shard_paths,
+)
 
 
 @pytest.fixture(scope="module")
@@ -61,3 +69,15 @@ def test_float16_images(data, tmp_path):
     assert back["image"].dtype == torch.float32 and back["meta"]["image_dtype"] == "float16"
     assert torch.allclose(back["image"], ds[0]["image"], atol=1e-3)
 
+
+
+def test_export_manifest_errors_name_the_file(data, tmp_path):
+    assert read_manifest is read_export_manifest  # the old name stays
+    with pytest.raises(ExportError, match="nothing.*cannot read export manifest"):
+        read_export_manifest(tmp_path / "nothing")
+    (tmp_path / "broken.json").write_text("{")
+    with pytest.raises(ExportError, match="broken.json: not valid JSON"):
+        read_export_manifest(tmp_path / "broken.json")
+    (tmp_path / "other.json").write_text('{"schema": "rgbt.calibration/1"}')
+    with pytest.raises(ExportError, match="other.json: not an rgbt export manifest"):
+        read_export_manifest(tmp_path / "other.json")

@@ -154,6 +154,18 @@ def test_wrong_modules_are_refused():
         RGBTAugment([K.RandomHorizontalFlip()])({"image": torch.rand(4, 8, 8), "mask": torch.rand(8, 8)})
 
 
+
+def test_augmentations_of_neither_kind_are_refused_in_both_lists():
+    """Kornia's public base classes decide: a 2-D augmentation that is neither geometric nor intensity fits neither."""
+    for aug in (K.RandomElasticTransform(), K.RandomThinPlateSpline()):
+        with pytest.raises(TypeError, match="is not a geometric augmentation"):
+            RGBTAugment([aug])
+        with pytest.raises(TypeError, match="is not a intensity augmentation"):
+            RGBTAugment((), [aug])
+    with pytest.raises(TypeError, match="must be kornia augmentation modules"):
+        RGBTAugment([torch.nn.Identity()])
+    RGBTAugment([K.AugmentationSequential(K.RandomHorizontalFlip())], [K.AugmentationSequential(K.RandomBrightness())])
+
 # ---------------------------------------------------------------------------------------------- batches, seeds
 @pytest.mark.parametrize("photometric", ["batched", "per-element"])
 def test_batch_equals_stacked_singles(device, photometric):
