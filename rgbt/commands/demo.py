@@ -10,6 +10,13 @@ from typing import Any
 
 import numpy as np
 
+from rgbt.calibration import load_calibration
+from rgbt.commands.calibrate import positive_or_inf, print_warning, write_outputs
+from rgbt.dataset import RGBTDataset
+from rgbt.errors import UserError
+from rgbt.pipeline import PrepOptions, prepare_calibration
+from rgbt.synthetic import generate_dataset, load_ground_truth
+
 
 def _size(text: str) -> tuple[int, int]:
     try:
@@ -55,13 +62,18 @@ def _camera_rows(name: str, est: Any, true: Any) -> list[tuple[str, str, str, st
     return rows
 
 
-def run(args: argparse.Namespace) -> int:
-    from rgbt.calibration import load_calibration
-    from rgbt.cli import main as cli_main
-    from rgbt.synthetic import generate_dataset, load_ground_truth
+def _distance(value: float) -> float | None:
+    """The demo's working distance as ``rgbt calibrate --distance-m`` reads it (inf: the plane at infinity)."""
+    try:
+        return positive_or_inf(str(value))
+    except argparse.ArgumentTypeError as e:
+        raise UserError(f"--distance-m: {e}") from None
 
+
+def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out: Path = args.out
+    distance_m = _distance(args.distance_m)
     print(f"[1/4] rendering a synthetic flight into {out}: {args.views} board pairs, {args.facades} facades "
           f"(RGB {args.rgb_size[0]}x{args.rgb_size[1]}, thermal 640x512)")
     generate_dataset(out / "flight", n_board=args.views, n_facade=args.facades, seed=args.seed,
@@ -72,17 +84,10 @@ def run(args: argparse.Namespace) -> int:
     print("[2/4] rgbt calibrate: detection, both cameras, rig extrinsics, homographies")
     fl = out / "flight"
     calib_path = out / "calibration.json"
-    argv = ["calibrate", "--board", str(fl / "board.yaml"), "--rgb", str(fl / "board" / "rgb"),
-            "--thermal", str(fl / "board" / "thermal"), "--out", str(calib_path),
-            "--distance-m", str(args.distance_m),
-            "--check-rgb", str(fl / "facade" / "rgb"), "--check-thermal", str(fl / "facade" / "thermal"),
-            "--check-board", str(fl / "facade_board.yaml")]
-    if args.no_progress:
-        argv.append("--no-progress")
-    rc = cli_main(argv)
-    if rc not in (0,):
-        print(f"rgbt demo: calibration failed (exit {rc})")
-        return rc
+    opts = PrepOptions(board=fl / "board.yaml", rgb=fl / "board" / "rgb", thermal=fl / "board" / "thermal",
+                       distance_m=distance_m, check_rgb=fl / "facade" / "rgb", check_thermal=fl / "facade" / "thermal",
+                       check_board=fl / "facade_board.yaml", progress=not args.no_progress)
+    write_outputs(prepare_calibration(opts, log=print, warn=print_warning), calib_path)
     est = load_calibration(calib_path)
 
     print("\n[3/4] estimates against the synthetic truth")
@@ -107,18 +112,13 @@ def run(args: argparse.Namespace) -> int:
         print("  ".join(c.ljust(w[i]) for i, c in enumerate(r)))
 
     print("\n[4/4] serving an RGBT tensor from the first facade scene")
-    try:
-        from rgbt.dataset import RGBTDataset
-    except ImportError as e:  # the dataset is optional for the calibration demo
-        print(f"  (skipped: {e})")
-    else:
-        ds = RGBTDataset.from_folders(fl / "facade" / "rgb", fl / "facade" / "thermal", calibration=calib_path,
-                                      distance_m=args.distance_m)
-        sample = ds[0]
-        img = sample["image"]
-        print(f"  {len(ds)} samples; sample 0: image {tuple(img.shape)} {img.dtype}, "
-              f"valid {float(sample['valid'].float().mean()) * 100:.1f}% of pixels, "
-              f"channels R,G,B,T in [{float(img.min()):.2f}, {float(img.max()):.2f}]")
+    ds = RGBTDataset.from_folders(fl / "facade" / "rgb", fl / "facade" / "thermal", calibration=calib_path,
+                                  distance_m=args.distance_m)
+    sample = ds[0]
+    img = sample["image"]
+    print(f"  {len(ds)} samples; sample 0: image {tuple(img.shape)} {img.dtype}, "
+          f"valid {float(sample['valid'].float().mean()) * 100:.1f}% of pixels, "
+          f"channels R,G,B,T in [{float(img.min()):.2f}, {float(img.max()):.2f}]")
     print(f"\ndone in {time.perf_counter() - t0:.0f} s; calibration: {calib_path}; "
           f"plots: rgbt report {calib_path} --out {out / 'report'}")
     return 0
