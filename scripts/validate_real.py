@@ -17,13 +17,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rgbt.realdata import SETS, default_data_dir, format_table, validate  # noqa: E402
+from benchmarks.realdata import SETS, default_data_dir, format_table, validate  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=default_data_dir(),
-                    help="folder holding the real sets (default: ../shared/realdata from the repository root)")
+                    help="folder holding the real sets (default: $RGBT_REALDATA, else ../shared/realdata from the "
+                         "repository root)")
     ap.add_argument("--sets", nargs="+", choices=SETS, help="only these sets (default: all)")
     ap.add_argument("--json", type=Path, help="also write the rows (with their numbers) as JSON")
     ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")

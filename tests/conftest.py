@@ -36,3 +36,33 @@ def flight_dir(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def flight_truth(flight_dir):
     return load_ground_truth(flight_dir)
+
+
+# --- rig/pairing/pipeline
+@pytest.fixture(scope="session")
+def exact0(rig):
+    """Exact projections (+ noise) of the default rig: 20 board pairs and 5 facade scenes."""
+    from helpers import board_pairs, facade_pairs
+
+    return board_pairs(rig, 20, seed=3), facade_pairs(rig, 5, seed=4)
+
+
+# Two rendered flights, each calibrated once by ``rgbt calibrate``: A = the default synthetic rig (seed 0) with
+# a smaller RGB sensor to keep the tests quick; B = another seed, RGB size, 3 cm baseline and the paper's 5x7
+# board with two holes.
+@pytest.fixture(scope="session")
+def flight_a(tmp_path_factory):
+    from helpers import calibrate_flight
+
+    out = generate_dataset(tmp_path_factory.mktemp("rig_a"), n_board=14, n_facade=3, seed=0,
+                           rgb_size=(1600, 1200), progress=False)
+    return out, calibrate_flight(out), load_ground_truth(out)
+
+
+@pytest.fixture(scope="session")
+def flight_b(tmp_path_factory):
+    from helpers import PAPER_BOARD, calibrate_flight
+
+    out = generate_dataset(tmp_path_factory.mktemp("rig_b"), n_board=12, n_facade=3, seed=5,
+                           rgb_size=(2000, 1500), baseline_m=0.03, board=PAPER_BOARD, progress=False)
+    return out, calibrate_flight(out), load_ground_truth(out)

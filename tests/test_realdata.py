@@ -1,4 +1,5 @@
-"""Checks on the real photographs in ../shared/realdata (skipped, with the reason, when it is absent).
+"""Checks on the real photographs in ../shared/realdata (skipped, with the reason, when it is absent;
+``$RGBT_REALDATA`` points elsewhere). The benchmark itself is ``benchmarks/realdata.py``, outside the wheel.
 
 The unit tests (test_io.py, test_patterns.py) stand on their own; these measure the same code on what
 real cameras produce. The photographs are read in place, never copied into the repository.
@@ -6,12 +7,26 @@ real cameras produce. The photographs are read in place, never copied into the r
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
-from rgbt.realdata import APRILGRID_EXPECTED, board_for, boards_for, default_data_dir
+from benchmarks.realdata import (
+    APRILGRID_EXPECTED,
+    _check_aprilgrid,
+    _check_mrt,
+    _check_sean,
+    _check_vimslab,
+    board_for,
+    boards_for,
+    default_data_dir,
+)
+from rgbt.detect import detect_file
+from rgbt.intrinsics import calibrate_camera
+from rgbt.io import read_thermal
 
 DATA = default_data_dir()
 
@@ -24,8 +39,6 @@ def _need(name: str):
 
 
 def test_m2ea_rjpeg_raw_counts():
-    from rgbt.io import read_thermal
-
     root = _need("m2ea_dji_irmapper")
     raw, info = read_thermal(root / "M2EA_IR.JPG")
     assert raw.shape == (512, 640) and raw.dtype == np.uint16 and info["source"] == "dji_rjpeg"
@@ -46,15 +59,9 @@ def test_m2ea_rjpeg_raw_counts():
 def test_kalibr_grid_ids_run_right_to_left_with_upright_tags():
     """Kalibr draws tag 0 at the bottom-left with its tags rotated 180° from OpenCV's corner order:
     only the right_to_left layout fits real grids with one homography."""
-    import cv2
-
-    from rgbt.detect import detect_file
-
     root = _need("aprilgrid_rs_tag36h11")
     board = board_for("aprilgrid_rs_tag36h11", DATA)
     assert board.id_order == "right_to_left"
-    from dataclasses import replace
-
     for name in ("EuRoC", "TUM_VI"):
         d = detect_file(root / f"{name}.png", board)
         keys, uv = d.keypoints(include_centres=False)
@@ -68,8 +75,6 @@ def test_kalibr_grid_ids_run_right_to_left_with_upright_tags():
 
 @pytest.fixture(scope="module")
 def aprilgrid_rows():
-    from rgbt.realdata import _check_aprilgrid
-
     return {r.item: r for r in _check_aprilgrid(_need("aprilgrid_rs_tag36h11"), False)}
 
 
@@ -96,9 +101,6 @@ def test_recovered_fisheye_tags_fit_a_calibration_from_decoded_tags():
     """The tags recovered in the grazing fisheye views (right, top) sit where a fisheye calibration made
     from the decoder's own tags alone puts them: within the decoded tags' residual range (measured: worst
     corner 0.86 px on top.png, whose decoded tags reach 1.2 px; 0.36 px on right.png)."""
-    from rgbt.detect import detect_file
-    from rgbt.intrinsics import calibrate_camera
-
     root = _need("aprilgrid_rs_tag36h11")
     board = board_for("aprilgrid_rs_tag36h11", DATA)
     names = ("TUM_VI", "right", "r45", "top")
@@ -119,8 +121,6 @@ def test_recovered_fisheye_tags_fit_a_calibration_from_decoded_tags():
 
 @pytest.fixture(scope="module")
 def vimslab():
-    from rgbt.realdata import _check_vimslab
-
     return {r.item: r for r in _check_vimslab(_need("vimslab_thermal_rgb_checkerboard"), False)}
 
 
@@ -140,16 +140,12 @@ def test_vimslab_labels_agree_between_cameras(vimslab):
 
 
 def test_mrt_coded_board_calibrates():
-    from rgbt.realdata import _check_mrt
-
     (row,) = _check_mrt(_need("mrt_thermal_coded_checkerboard"), False, step=3)
     assert row.values["frames"] == 20 and row.values["corners"] >= 20 * 40
     assert row.values["rms_px"] < 0.6 and 340 < row.values["fx"] < 410
 
 
 def test_sean85914_pair():
-    from rgbt.realdata import _check_sean
-
     rows = {r.item: r for r in _check_sean(_need("sean85914_realsense_thermal_pair"), False)}
     assert rows["thermal"].ok and rows["rgb"].ok
     assert float(rows["thermal"].rms) < 1.0 and float(rows["rgb"].rms) < 1.0

@@ -9,11 +9,15 @@ names the sets it could not find. ``scripts/validate_real.py`` prints the table.
 Targets (issue 5): the Kalibr AprilGrid images give their known tag counts; the VimsLab heated boards
 are found in 16/16 thermal and >= 14/16 RGB frames; the MRT coded checkerboard gives a calibration;
 the DJI M2EA R-JPEG gives its raw 640x512 uint16 array with plausible counts.
+
+This is a benchmark with hard-coded per-dataset counts, so it lives beside the package (``benchmarks/``),
+not in the installed ``rgbt`` wheel; ``tests/test_realdata.py`` runs it where the data is present.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -24,6 +28,13 @@ import cv2
 import numpy as np
 
 from rgbt.board import Board, load_board
+from rgbt.calibration import CameraModel
+from rgbt.detect import detect_file
+from rgbt.intrinsics import calibrate_camera
+from rgbt.io import read_thermal
+from rgbt.patterns import pattern_valid_keys
+from rgbt.rig import board_pose, calibrate_rig, pair_points
+from rgbt.utils import list_images
 
 __all__ = ["SETS", "Row", "default_data_dir", "validate", "format_table", "board_for", "boards_for"]
 
@@ -62,7 +73,11 @@ class Row:
 
 
 def default_data_dir() -> Path:
-    """``../shared/realdata`` relative to the repository root."""
+    """``../shared/realdata`` relative to the repository root (``$RGBT_REALDATA`` overrides it, e.g. for a
+    git worktree that sits elsewhere)."""
+    env = os.environ.get("RGBT_REALDATA")
+    if env:
+        return Path(env)
     return Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
 
 
@@ -114,16 +129,12 @@ def _log(progress: bool, msg: str) -> None:
 
 
 def _detect(path: Path, board: Board, camera: str, **kw: Any) -> Any:
-    from rgbt.detect import detect_file
-
     if board.type != "apriltag_grid":
         kw.setdefault("polarity", "normal")  # a chessboard reads the same in both polarities
     return detect_file(path, board, camera=camera, **kw)
 
 
 def _calibrate(dets: Sequence[Any], board: Board, model: str, size: tuple[int, int], min_views: int = 4) -> Any:
-    from rgbt.intrinsics import calibrate_camera
-
     items = [d for d in dets if len(d) >= 6]
     if len(items) < min_views:
         return None
@@ -156,10 +167,6 @@ def _frame_homography_px(det_a: Any, det_b: Any) -> tuple[float, int]:
         return math.nan, len(common)
     e = np.linalg.norm(cv2.perspectiveTransform(ua[ia][None], H)[0] - ub[ib], axis=1)
     return float(e.mean()), len(common)
-
-
-def _images(folder: Path, suffixes: tuple[str, ...]) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.suffix.lower() in suffixes) if folder.is_dir() else []
 
 
 # ------------------------------------------------------------------------------------------- sets
@@ -219,8 +226,6 @@ def _check_aprilgrid(root: Path, progress: bool) -> list[Row]:
 
 
 def _check_vimslab(root: Path, progress: bool) -> list[Row]:
-    from rgbt.rig import calibrate_rig, pair_points
-
     board = board_for("vimslab_thermal_rgb_checkerboard")
     cams = {"thermal_5003": "thermal", "thermal_5270": "thermal", "rgb_13020556_resized640": "rgb",
             "rgb_13232653": "rgb"}
@@ -230,7 +235,7 @@ def _check_vimslab(root: Path, progress: bool) -> list[Row]:
     n_found = {"thermal": 0, "rgb": 0}
     n_total = {"thermal": 0, "rgb": 0}
     for cam, kind in cams.items():
-        files = _images(root / cam, (".pgm", ".png"))
+        files = list_images(root / cam, (".pgm", ".png"))
         dets[cam] = {}
         for f in files:
             d = _detect(f, board, kind)
@@ -286,7 +291,7 @@ def _check_vimslab(root: Path, progress: bool) -> list[Row]:
 
 def _check_mrt(root: Path, progress: bool, step: int = 1) -> list[Row]:
     board = board_for("mrt_thermal_coded_checkerboard")
-    files = _images(root / "images", (".png",))[::step]
+    files = list_images(root / "images", (".png",))[::step]
     dets = []
     for i, f in enumerate(files):
         dets.append(_detect(f, board, "thermal"))
@@ -297,8 +302,6 @@ def _check_mrt(root: Path, progress: bool, step: int = 1) -> list[Row]:
     size = found[0].image_size if found else (0, 0)
     cal = _calibrate(found, board, "pinhole-radtan", size) if found else None
     rms, ref, vals = _fmt_cal(cal)
-    from rgbt.patterns import pattern_valid_keys
-
     n_valid = len(pattern_valid_keys(board))
     per = n_pts / max(1, len(found))
     return [Row("mrt", "coded checkerboard (thermal)", len(files),
@@ -309,8 +312,6 @@ def _check_mrt(root: Path, progress: bool, step: int = 1) -> list[Row]:
 
 
 def _check_m2ea(root: Path, progress: bool) -> list[Row]:
-    from rgbt.io import read_thermal
-
     p = root / "M2EA_IR.JPG"
     if not p.is_file():
         return [Row("m2ea", "R-JPEG", 0, "missing", ok=False, note=f"{p.name} not found")]
@@ -337,9 +338,6 @@ def _check_m2ea(root: Path, progress: bool) -> list[Row]:
 
 
 def _check_sean(root: Path, progress: bool) -> list[Row]:
-    from rgbt.calibration import CameraModel
-    from rgbt.rig import board_pose
-
     board = board_for("sean85914_realsense_thermal_pair")
     th_p, rgb_p = root / "thermal0000.jpg", root / "rgb0000.jpg"
     if not (th_p.is_file() and rgb_p.is_file()):

@@ -1,0 +1,40 @@
+"""The paper's RGB resize sweep (``rgbt.rig.sweep``) on a rendered flight."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rgbt.board import load_board
+from rgbt.detect import detect, detect_file
+from rgbt.pairing import pair_images
+from rgbt.rig.correspondences import pair_points
+from rgbt.rig.sweep import PAPER_SWEEP_SCALES, format_sweep, resize_sweep
+
+
+def test_paper_sweep_scales():
+    assert PAPER_SWEEP_SCALES[0] == 0.9 and PAPER_SWEEP_SCALES[-1] == 0.1 and len(PAPER_SWEEP_SCALES) == 17
+    assert np.allclose(np.diff(PAPER_SWEEP_SCALES), -0.05)
+
+
+def test_resize_sweep(flight_a):
+    flight_dir, cal, _ = flight_a
+    board = load_board(flight_dir / "board.yaml")
+    pairs = pair_images(flight_dir / "board/rgb", flight_dir / "board/thermal").pairs[:4]
+    th = {}
+    for pr in pairs:
+        k, uv = detect_file(pr.thermal, board, camera="thermal").keypoints(include_centres=True)
+        th[pr.name] = (k, uv)
+    rows = resize_sweep(pairs, cal.rgb, cal.thermal, th,
+                        lambda img: detect(img, board, camera="rgb").keypoints(include_centres=True),
+                        scales=(0.9, 0.5, 0.1), heldout=[pairs[-1].name])
+    assert [r["scale"] for r in rows] == [0.9, 0.5, 0.1]
+    assert rows[0]["points"] > 0 and rows[0]["baseline"]["rms"] < 1.0
+    assert rows[0]["general_on"] == "held-out pairs"
+    assert rows[-1]["points"] <= rows[0]["points"]  # 10 % of 1600 px leaves few tags readable
+    text = format_sweep(rows)
+    assert "0.90" in text and "0.10" in text
+    # pair_points on the same detections matches what the sweep found at (almost) full size.
+    pp = pair_points(detect_file(pairs[0].rgb, board, camera="rgb"), detect_file(pairs[0].thermal, board,
+                                                                                 camera="thermal"),
+                     cal.rgb, cal.thermal)
+    assert len(pp) > 0
