@@ -8,8 +8,6 @@ neighbour from the frame they were drawn in.
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import warnings
 from collections.abc import Callable, Iterable
@@ -24,6 +22,7 @@ from PIL import Image
 from rgbt.calibration import RigCalibration, load_calibration
 from rgbt.errors import DatasetError, DatasetNotFoundError
 from rgbt.io import IMAGE_SUFFIXES, ImageReadError, read_image, read_thermal
+from rgbt.pairing import pair_images, read_csv_rows
 from rgbt.utils import list_images
 from rgbt.warp import RGBTWarp, input_scale
 
@@ -266,14 +265,12 @@ class RGBTDataset(torch.utils.data.Dataset):
                      distance_m: float | None = None, masks_dir: str | Path | None = None,
                      transforms: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
                      **kwargs: Any) -> RGBTDataset:
-        """Pair ``rgb_dir`` and ``thermal_dir`` images (``rgbt.rig.pair_images``: by file stem, or by
+        """Pair ``rgb_dir`` and ``thermal_dir`` images (``rgbt.pairing.pair_images``: by file stem, or by
         DJI capture name) and find each pair's mask in ``masks_dir`` by the RGB or thermal stem.
 
         Files without a twin are listed in ``unpaired_rgb`` / ``unpaired_thermal`` (and pairs without a
         mask in ``missing_masks``; they are left out) and reported with a warning.
         """
-        from rgbt.rig import pair_images
-
         rgb_dir, thermal_dir = Path(rgb_dir), Path(thermal_dir)
         found = pair_images(rgb_dir, thermal_dir)
         lone_rgb, lone_th = list(found.unpaired_rgb), [*found.unpaired_thermal, *found.unknown]
@@ -306,20 +303,10 @@ class RGBTDataset(torch.utils.data.Dataset):
                       **kwargs: Any) -> RGBTDataset:
         """Samples from a CSV with columns ``rgb``, ``thermal``, optional ``mask``, ``distance_m``."""
         path = Path(manifest)
-        try:
-            text = path.read_text(encoding="utf-8-sig")
-        except OSError as e:
-            raise DatasetNotFoundError(f"{path}: cannot read manifest ({e.strerror or e})") from None
-        reader = csv.DictReader(io.StringIO(text))
-        cols = [c.strip() for c in (reader.fieldnames or [])]
-        missing = [c for c in ("rgb", "thermal") if c not in cols]
-        if missing:
-            raise DatasetError(f"{path}: manifest needs columns rgb, thermal (missing {', '.join(missing)}; "
-                             f"found {', '.join(cols) or 'no header'})")
+        rows = read_csv_rows(path, header=True, error=DatasetError, unreadable=DatasetNotFoundError)
         base = path.parent
         items = []
-        for line, row in enumerate(reader, start=2):
-            row = {(k or "").strip(): (v or "").strip() for k, v in row.items()}
+        for line, row in rows:
             if not row.get("rgb") or not row.get("thermal"):
                 raise DatasetError(f"{path}:{line}: empty rgb or thermal path")
             dist = row.get("distance_m", "")

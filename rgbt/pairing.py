@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rgbt.errors import PairingError
+from rgbt.errors import PairingError, RgbtError
 from rgbt.utils import list_images
 
 __all__ = [
@@ -21,6 +21,7 @@ __all__ = [
     "PairingError",
     "PairingResult",
     "pair_images",
+    "read_csv_rows",
     "read_pair_manifest",
 ]
 
@@ -142,6 +143,50 @@ def _resolve_manifest_cell(mpath: Path, cell: str, base: str | Path | None, line
                        f"(looked in {', '.join(str(c.parent) for c in candidates)})")
 
 
+def read_csv_rows(path: str | Path, *, header: bool | None = None, required: Sequence[str] = ("rgb", "thermal"),
+                  default_columns: Sequence[str] = ("rgb", "thermal", "name"), error: type[RgbtError] = PairingError,
+                  unreadable: type[RgbtError] | None = None) -> list[tuple[int, dict[str, str]]]:
+    """The rows of a CSV pair manifest as ``(line number, {column: stripped cell})``: the one CSV reader.
+
+    Blank lines and lines starting with ``#`` are skipped; a UTF-8 byte-order mark is ignored; column names are
+    stripped and lower-cased.
+
+    Args:
+        path: the CSV file.
+        header: True: the first row must name the columns; None: it does when it names all ``required``
+            columns, else the columns are ``default_columns`` in order; False: never a header.
+        required: columns every manifest needs.
+        default_columns: the column order of a manifest without a header.
+        error, unreadable: the named errors raised for bad content and for an unreadable file (default ``error``).
+
+    Raises:
+        error: naming the file (and line) for missing columns or a row shorter than the required columns.
+    """
+    mpath = Path(path)
+    try:
+        text = mpath.read_text(encoding="utf-8-sig")
+    except OSError as e:
+        raise (unreadable or error)(f"{mpath}: cannot read manifest ({e.strerror or e})") from None
+    rows = [(i + 1, r) for i, r in enumerate(csv.reader(text.splitlines()))
+            if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
+    head = [c.strip().lower() for c in rows[0][1]] if rows else []
+    if header is True or (header is None and rows and all(c in head for c in required)):
+        missing = [c for c in required if c not in head]
+        if missing:
+            raise error(f"{mpath}: manifest needs columns {', '.join(required)} (missing {', '.join(missing)}; "
+                        f"found {', '.join(head) or 'no header'})")
+        columns, rows = head, rows[1:]
+    else:
+        columns = list(default_columns)
+    n_required = max(columns.index(c) for c in required) + 1
+    out = []
+    for line, r in rows:
+        if len(r) < n_required:
+            raise error(f"{mpath}:{line}: expected columns {','.join(columns)}, got {r}")
+        out.append((line, {c: (r[i].strip() if i < len(r) else "") for i, c in enumerate(columns)}))
+    return out
+
+
 def read_pair_manifest(path: str | Path, rgb_dir: str | Path | None = None,
                        thermal_dir: str | Path | None = None) -> list[ImagePair]:
     """Read a CSV pair manifest: columns ``rgb,thermal[,name]`` (header optional).
@@ -153,35 +198,20 @@ def read_pair_manifest(path: str | Path, rgb_dir: str | Path | None = None,
         PairingError: naming the manifest and line for a missing file, a short row or a file used twice.
     """
     mpath = Path(path)
-    try:
-        text = mpath.read_text()
-    except OSError as e:
-        raise PairingError(f"{mpath}: cannot read manifest ({e.strerror or e})") from None
-    rows = [(i + 1, r) for i, r in enumerate(csv.reader(text.splitlines()))
-            if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
+    rows = read_csv_rows(mpath)
     if not rows:
         raise PairingError(f"{mpath}: manifest has no rows")
-    cols = {"rgb": 0, "thermal": 1, "name": 2}
-    head = [c.strip().lower() for c in rows[0][1]]
-    if "rgb" in head and "thermal" in head:
-        cols = {k: head.index(k) for k in ("rgb", "thermal", "name") if k in head}
-        rows = rows[1:]
-
     pairs: list[ImagePair] = []
     seen: dict[Path, int] = {}
     for line, r in rows:
-        if len(r) <= max(cols["rgb"], cols["thermal"]):
-            raise PairingError(f"{mpath}:{line}: expected columns rgb,thermal[,name], got {r}")
-        rgb = _resolve_manifest_cell(mpath, r[cols["rgb"]], rgb_dir, line, "RGB")
-        th = _resolve_manifest_cell(mpath, r[cols["thermal"]], thermal_dir, line, "thermal")
+        rgb = _resolve_manifest_cell(mpath, r["rgb"], rgb_dir, line, "RGB")
+        th = _resolve_manifest_cell(mpath, r["thermal"], thermal_dir, line, "thermal")
         for p in (rgb, th):
             rp = p.resolve()
             if rp in seen:
                 raise PairingError(f"{mpath}:{line}: {p} is already paired on line {seen[rp]}")
             seen[rp] = line
-        name = r[cols["name"]].strip() if "name" in cols and len(r) > cols["name"] and r[cols["name"]].strip() \
-            else rgb.stem
-        pairs.append(ImagePair(name, rgb, th))
+        pairs.append(ImagePair(r.get("name") or rgb.stem, rgb, th))
     return pairs
 
 

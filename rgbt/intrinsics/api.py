@@ -11,12 +11,13 @@ import numpy as np
 from rgbt.calibration import CameraModel
 from rgbt.errors import IntrinsicsError, TooFewViewsError
 from rgbt.intrinsics.coverage import image_coverage
-from rgbt.intrinsics.fit import MODELS, _Fit, _rms
+from rgbt.intrinsics.fit import MODELS, _Fit
 from rgbt.intrinsics.rejection import _calibrate_with_rejection, _report_pos, _rms_with_pose_refit
 from rgbt.intrinsics.report import _too_few_message, _warnings
 from rgbt.intrinsics.result import CameraCalibrationResult, RejectedCorner, ViewReport
 from rgbt.intrinsics.uncertainty import _fit_std
 from rgbt.intrinsics.views import _default_name, _gather_views, _UnreadableImage, _View
+from rgbt.utils.residuals import rms as _rms
 
 __all__ = ["calibrate_camera"]
 

@@ -275,8 +275,3 @@ def _project(model: str, obj: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, K:
 def _residuals(model: str, views: list[_View], fit: _Fit) -> list[np.ndarray]:
     return [v.uv - _project(model, v.obj, r, t, fit.K, fit.D)
             for v, r, t in zip(views, fit.rvecs, fit.tvecs, strict=True)]
-
-
-def _rms(r: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))) if len(r) else math.nan
-

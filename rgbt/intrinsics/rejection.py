@@ -12,10 +12,11 @@ import numpy as np
 
 from rgbt.calibration import CalibrationError, CameraModel
 from rgbt.errors import IntrinsicsError, TooFewViewsError
-from rgbt.intrinsics.fit import _Fit, _fit_model, _project, _residuals, _rms
+from rgbt.intrinsics.fit import _Fit, _fit_model, _project, _residuals
 from rgbt.intrinsics.report import _too_few_message
 from rgbt.intrinsics.result import RejectedCorner, ViewReport
 from rgbt.intrinsics.views import _View
+from rgbt.utils.residuals import rms as _rms
 
 __all__: list[str] = []
 

@@ -56,19 +56,10 @@ def _rgb_board_poses(pairs: Sequence[PairPoints], rgb: CameraModel, board: Board
 
 
 def _board_plane_H(ext: ExtrinsicsResult, rgb: CameraModel, thermal: CameraModel, pose: _Pose) -> np.ndarray:
-    """``K_t (R + t nᵀ / d) K_rgb⁻¹`` for the board's own plane ``n·X_rgb = d`` (n = the board's z axis).
-
-    COORDINATOR (issue 8): this is ``rgbt.calibration.homography_from_extrinsics`` with a general plane
-    normal. Once its optional plane-normal argument lands, replace the body below with
-    ``return homography_from_extrinsics(rgb.K, thermal.K, ext.R, ext.t, d, <normal>=n)`` (same operations
-    in the same order: ``M = R + outer(t, n) / d``, ``H = K_t @ M @ inv(K_rgb)``, ``H / H[2, 2]``).
-    """
+    """The homography of one board's own plane (its pose in the RGB frame), from the rig's R, t."""
     R_b, t_b = pose
     n = R_b[:, 2]
-    d = float(n @ t_b)
-    M = ext.R + np.outer(ext.t, n) / d
-    Hb = thermal.K @ M @ np.linalg.inv(rgb.K)
-    return Hb / Hb[2, 2]
+    return homography_from_extrinsics(rgb.K, thermal.K, ext.R, ext.t, float(n @ t_b), normal=n)
 
 
 def _errors(H: np.ndarray, ext: ExtrinsicsResult, paper: PaperHomography, fit: list[PairPoints],

@@ -10,7 +10,9 @@ from .files import (
     list_images,
     read_json_file,
 )
+from .loader import pass_through
 from .optional import optional_import
+from .residuals import rms
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -21,8 +23,10 @@ __all__ = [
     "jsonable",
     "list_images",
     "optional_import",
+    "pass_through",
     "percentiles",
     "read_json_file",
+    "rms",
     "to_gray",
     "to_uint8",
 ]
