@@ -35,7 +35,6 @@ Pixel convention: OpenCV's (centre of the top-left pixel is (0, 0)).
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -43,7 +42,21 @@ from typing import Any
 import cv2
 import numpy as np
 
-from rgbt.board import APRILTAG_DICTIONARIES, Board, BoardError
+from rgbt.board import Board, BoardError
+from rgbt.board.layout import (
+    PATTERN_TYPES,
+    charuco_dictionary,
+    check_pattern_board,
+    pattern_grid_shape,
+    pattern_keypoint_positions,
+    pattern_valid_keys,
+)
+from rgbt.board.layout import charuco_board as _charuco_board
+from rgbt.board.layout import hidden_mask as _hidden_mask
+from rgbt.board.render import pattern_svg, render_pattern
+from rgbt.board.symmetry import D4 as _D4
+from rgbt.board.symmetry import pattern_symmetries
+from rgbt.board.symmetry import symmetry_perms as _symmetry_perms_cached
 
 __all__ = [
     "PatternResult",
@@ -62,162 +75,11 @@ __all__ = [
     "PATTERN_TYPES",
 ]
 
-PATTERN_TYPES = ("chessboard", "circles", "charuco")
-
 
 # ============================================================================================ layout
-def charuco_dictionary(name: str) -> int:
-    """OpenCV dictionary constant for a name: ``DICT_5X5_100``, ``5x5_100``, ``aruco_4x4_50``, ``tag36h11``."""
-    raw = str(name).strip()
-    if raw in APRILTAG_DICTIONARIES:
-        return APRILTAG_DICTIONARIES[raw]
-    key = raw.upper().replace("-", "_")
-    if key.startswith("ARUCO_"):
-        key = key[len("ARUCO_"):]
-    if not key.startswith("DICT_"):
-        key = "DICT_" + key
-    key = key.replace("APRILTAG_36H11", "APRILTAG_36h11").replace("APRILTAG_25H9", "APRILTAG_25h9")
-    key = key.replace("APRILTAG_16H5", "APRILTAG_16h5").replace("APRILTAG_36H10", "APRILTAG_36h10")
-    if not key or not hasattr(cv2.aruco, key):
-        raise BoardError(f"unknown ArUco dictionary {name!r} (expected e.g. DICT_4X4_50, DICT_5X5_100, "
-                         "DICT_6X6_250, DICT_ARUCO_ORIGINAL or an AprilTag family)")
-    return int(getattr(cv2.aruco, key))
-
-
-def check_pattern_board(board: Board) -> None:
-    """Validate a chessboard / circles / charuco board's values (called by ``Board.__post_init__``)."""
-    t = board.type
-    if t == "chessboard":
-        if board.rows < 2 or board.cols < 2:
-            raise BoardError(f"a chessboard needs at least 2 x 2 inner corners, got rows={board.rows} "
-                             f"cols={board.cols}")
-        if board.square_size_m <= 0:
-            raise BoardError("chessboard square_size_m must be > 0")
-    elif t == "circles":
-        if board.rows < 2 or board.cols < 2:
-            raise BoardError(f"a circle grid needs at least 2 x 2 circles, got rows={board.rows} cols={board.cols}")
-        if board.spacing_m <= 0:
-            raise BoardError("circles spacing_m must be > 0")
-    elif t == "charuco":
-        if board.rows < 2 or board.cols < 2:
-            raise BoardError(f"a ChArUco board needs at least 2 x 2 squares, got rows={board.rows} cols={board.cols}")
-        if board.square_size_m <= 0 or not 0 < board.marker_size_m < board.square_size_m:
-            raise BoardError("charuco needs square_size_m > 0 and 0 < marker_size_m < square_size_m")
-        if not board.dictionary:
-            raise BoardError("charuco board needs `dictionary` (the ArUco dictionary, e.g. DICT_5X5_100)")
-        d = cv2.aruco.getPredefinedDictionary(charuco_dictionary(board.dictionary))
-        n_markers = (board.rows * board.cols) // 2
-        if n_markers > d.bytesList.shape[0]:
-            raise BoardError(f"charuco board needs {n_markers} markers, dictionary {board.dictionary} has "
-                             f"{d.bytesList.shape[0]}")
-    else:
-        raise BoardError(f"{t!r} is not a point-target board type ({', '.join(PATTERN_TYPES)})")
-    if board.hidden_squares:
-        if t != "chessboard" or len(board.hidden_squares) != 4:
-            raise BoardError("hidden_squares is (row, col, n_rows, n_cols) of squares, for chessboards only")
-        r0, c0, nr, nc = board.hidden_squares
-        if nr < 1 or nc < 1 or r0 < 0 or c0 < 0 or r0 + nr > board.rows + 1 or c0 + nc > board.cols + 1:
-            raise BoardError(f"hidden_squares {list(board.hidden_squares)} do not fit the board's "
-                             f"{board.rows + 1} x {board.cols + 1} squares")
-
-
-def pattern_grid_shape(board: Board) -> tuple[int, int]:
-    """(rows, cols) of the board's keypoint grid: inner corners, circles or ChArUco corners."""
-    if board.type == "charuco":
-        return board.rows - 1, board.cols - 1
-    if board.type in ("chessboard", "circles"):
-        return board.rows, board.cols
-    raise BoardError(f"{board.type!r} is not a point-target board type")
-
-
-def _grid_xy(board: Board) -> np.ndarray:
-    n_r, n_c = pattern_grid_shape(board)
-    r, c = np.divmod(np.arange(n_r * n_c), n_c)
-    if board.type == "circles":
-        d = board.spacing_m
-        x = c * d if board.symmetric else (2 * c + r % 2) * d
-        return np.stack([x, r * d], axis=1).astype(np.float64)
-    s = board.square_size_m
-    return np.stack([(c + 1) * s, (r + 1) * s], axis=1).astype(np.float64)
-
-
-def _hidden_mask(board: Board) -> np.ndarray:
-    n_r, n_c = pattern_grid_shape(board)
-    mask = np.zeros((n_r, n_c), bool)
-    if board.type == "chessboard" and board.hidden_squares:
-        r0, c0, nr, nc = board.hidden_squares
-        # inner corner (r, c) touches squares r, r + 1 (rows) and c, c + 1 (cols)
-        rr = np.arange(n_r)
-        cc = np.arange(n_c)
-        mr = (rr + 1 >= r0) & (rr <= r0 + nr - 1)
-        mc = (cc + 1 >= c0) & (cc <= c0 + nc - 1)
-        mask = mr[:, None] & mc[None, :]
-    return mask.reshape(-1)
-
-
-def pattern_valid_keys(board: Board) -> np.ndarray:
-    """Keys of every detectable point (all of the grid but corners touching ``hidden_squares``)."""
-    return np.flatnonzero(~_hidden_mask(board))
-
-
-def pattern_keypoint_positions(board: Board, keys: np.ndarray | list[int]) -> np.ndarray:
-    """3D board points (M, 3) (z = 0) for point-target keys (M,); see the module docstring for the layout.
-
-    Raises:
-        BoardError: a key is not a point of this board.
-    """
-    keys = np.asarray(keys, dtype=np.int64).reshape(-1)
-    xy = _grid_xy(board)
-    if len(keys) and (keys.min() < 0 or keys.max() >= len(xy)):
-        bad = keys[(keys < 0) | (keys >= len(xy))][0]
-        n_r, n_c = pattern_grid_shape(board)
-        raise BoardError(f"key {int(bad)} is not a point of this {board.type} board ({n_r} x {n_c} = {len(xy)} points)")
-    out = np.zeros((len(keys), 3))
-    out[:, :2] = xy[keys]
-    return out
 
 
 # ========================================================================================= symmetry
-_D4 = tuple(np.array(m, dtype=np.int64) for m in (
-    [[1, 0], [0, 1]], [[0, -1], [1, 0]], [[-1, 0], [0, -1]], [[0, 1], [-1, 0]],  # rotations
-    [[-1, 0], [0, 1]], [[1, 0], [0, -1]], [[0, 1], [1, 0]], [[0, -1], [-1, 0]],  # reflections
-))
-
-
-@functools.lru_cache(maxsize=64)
-def _symmetry_perms_cached(board: Board, proper_only: bool) -> tuple[np.ndarray, ...]:
-    keys = pattern_valid_keys(board)
-    xy = _grid_xy(board)[keys]
-    c = (xy.min(0) + xy.max(0)) / 2
-    unit = max(board.square_size_m, board.spacing_m) * 1e-3 or 1e-6
-    lookup = {tuple(np.round((p - c) / unit).astype(np.int64)): int(k) for p, k in zip(xy, keys, strict=True)}
-    perms = []
-    for M in _D4[:4] if proper_only else _D4:
-        t = (xy - c) @ M.T.astype(np.float64)
-        perm = np.full(len(_grid_xy(board)), -1, dtype=np.int64)
-        ok = True
-        for k, p in zip(keys, t, strict=True):
-            j = lookup.get(tuple(np.round(p / unit).astype(np.int64)))
-            if j is None:
-                ok = False
-                break
-            perm[k] = j
-        if ok:
-            perm.setflags(write=False)
-            perms.append(perm)
-    return tuple(perms)
-
-
-def pattern_symmetries(board: Board, proper_only: bool = True) -> list[np.ndarray]:
-    """Key relabelings under which the board's points map onto themselves.
-
-    Each entry is an array ``perm`` over all keys: relabeling a detection's keys ``k`` as ``perm[k]``
-    describes the same image with the board rotated (``proper_only=False`` adds mirror images). The
-    identity comes first. A symmetric chessboard or circle grid has two (identity and 180°), a square
-    one four; an asymmetric circle grid with an odd number of rows only the identity. Use this to check
-    that two cameras labelled one view the same way (``info["orientation_margin"]`` near 0).
-    """
-    return [p.copy() for p in _symmetry_perms_cached(board, proper_only)]
 
 
 def _h_jacobian(H: np.ndarray, x: float, y: float) -> np.ndarray:
@@ -1142,19 +1004,6 @@ def find_circles(gray: np.ndarray, board: Board, *, polarity: str = "auto") -> P
 
 
 # ========================================================================================== charuco
-def _charuco_board(board: Board) -> cv2.aruco.CharucoBoard:
-    return _charuco_board_cached(board.cols, board.rows, board.square_size_m, board.marker_size_m,
-                                 board.dictionary, bool(board.extra.get("legacy_pattern")))
-
-
-@functools.lru_cache(maxsize=16)
-def _charuco_board_cached(cols: int, rows: int, square: float, marker: float, dictionary: str,
-                          legacy: bool) -> cv2.aruco.CharucoBoard:
-    d = cv2.aruco.getPredefinedDictionary(charuco_dictionary(dictionary))
-    cb = cv2.aruco.CharucoBoard((cols, rows), square, marker, d)
-    if legacy:
-        cb.setLegacyPattern(True)
-    return cb
 
 
 def find_charuco(gray: np.ndarray, board: Board, *, polarity: str = "auto") -> PatternResult:
@@ -1252,117 +1101,5 @@ def detect_pattern(gray_u8: np.ndarray, board: Board, *, path: str | None = None
 
 
 # ======================================================================================== rendering
-def _charuco_cells(board: Board) -> list[tuple[int, int, int]]:
-    """(square row, square col, marker id) of every marker, OpenCV's layout (top-left square black)."""
-    legacy = bool(board.extra.get("legacy_pattern")) and board.rows % 2 == 0
-    out = []
-    k = 0
-    for r in range(board.rows):
-        for c in range(board.cols):
-            black = (r + c) % 2 == (1 if legacy else 0)
-            if not black:
-                out.append((r, c, k))
-                k += 1
-    return out
 
 
-def _shapes(board: Board) -> tuple[list[tuple[float, float, float, float]], list[tuple[float, float, float]]]:
-    """Black rectangles (x0, y0, x1, y1) and discs (x, y, radius) of a board, in metres."""
-    rects: list[tuple[float, float, float, float]] = []
-    discs: list[tuple[float, float, float]] = []
-    if board.type == "chessboard":
-        s = board.square_size_m
-        hid = board.hidden_squares
-        for r in range(board.rows + 1):
-            for c in range(board.cols + 1):
-                if hid and hid[0] <= r < hid[0] + hid[2] and hid[1] <= c < hid[1] + hid[3]:
-                    continue
-                if (r + c) % 2 == 0:
-                    rects.append((c * s, r * s, (c + 1) * s, (r + 1) * s))
-    elif board.type == "charuco":
-        s, m = board.square_size_m, board.marker_size_m
-        legacy = bool(board.extra.get("legacy_pattern")) and board.rows % 2 == 0
-        for r in range(board.rows):
-            for c in range(board.cols):
-                if (r + c) % 2 == (1 if legacy else 0):
-                    rects.append((c * s, r * s, (c + 1) * s, (r + 1) * s))
-        d = cv2.aruco.getPredefinedDictionary(charuco_dictionary(board.dictionary))
-        n = d.markerSize + 2
-        cell = m / n
-        for r, c, k in _charuco_cells(board):
-            bits = cv2.aruco.generateImageMarker(d, k, n, borderBits=1) < 128
-            x0 = c * s + (s - m) / 2
-            y0 = r * s + (s - m) / 2
-            for i, j in zip(*np.nonzero(bits), strict=True):
-                rects.append((x0 + j * cell, y0 + i * cell, x0 + (j + 1) * cell, y0 + (i + 1) * cell))
-    elif board.type == "circles":
-        xy = _grid_xy(board)
-        nn = board.spacing_m if board.symmetric else board.spacing_m * math.sqrt(2)
-        radius = float(board.extra.get("circle_diameter_m", 0.5 * nn)) / 2
-        discs = [(float(x), float(y), radius) for x, y in xy]
-    return rects, discs
-
-
-def _default_margin(board: Board) -> float:
-    if board.type == "circles":
-        return 1.5 * board.spacing_m
-    return board.square_size_m if board.type == "chessboard" else 0.5 * board.square_size_m
-
-
-def _extent(board: Board) -> tuple[float, float, float, float]:
-    """Drawn area (x0, y0, x1, y1) in metres: squares for chessboards / charuco, disc centres for circles."""
-    w, h = board.size_m
-    return 0.0, 0.0, w, h
-
-
-def render_pattern(board: Board, px_per_m: float, margin_m: float | None = None) -> tuple[np.ndarray, float]:
-    """Render a chessboard / circles / charuco board as uint8 (black on white); see ``Board.render``.
-
-    Board point (x, y) metres lies at pixel ``((x + margin_m) * px_per_m - 0.5, (y + margin_m) *
-    px_per_m - 0.5)``. Edges are anti-aliased by 4x supersampling and area averaging.
-    """
-    if margin_m is None:
-        margin_m = _default_margin(board)
-    x0, y0, x1, y1 = _extent(board)
-    W = int(math.ceil((x1 - x0 + 2 * margin_m) * px_per_m))
-    H = int(math.ceil((y1 - y0 + 2 * margin_m) * px_per_m))
-    ss = 4
-    f = px_per_m * ss
-    canvas = np.zeros((H * ss, W * ss), np.uint8)
-    rects, discs = _shapes(board)
-    for a, b, c, d in rects:
-        xa, ya = int(round((a + margin_m) * f)), int(round((b + margin_m) * f))
-        xb, yb = int(round((c + margin_m) * f)), int(round((d + margin_m) * f))
-        canvas[ya:yb, xa:xb] = 255
-    shift = 4
-    for x, y, r in discs:
-        cx = ((x + margin_m) * f - 0.5) * (1 << shift)
-        cy = ((y + margin_m) * f - 0.5) * (1 << shift)
-        cv2.circle(canvas, (int(round(cx)), int(round(cy))), int(round(r * f * (1 << shift))), 255, -1,
-                   lineType=cv2.LINE_8, shift=shift)
-    black = cv2.resize(canvas, (W, H), interpolation=cv2.INTER_AREA)
-    return (255 - black).astype(np.uint8), float(margin_m)
-
-
-def pattern_svg(board: Board, margin_m: float | None = None) -> str:
-    """SVG (millimetres, true scale) of a chessboard / circles / charuco board; black = print."""
-    if margin_m is None:
-        margin_m = _default_margin(board)
-    x0, y0, x1, y1 = _extent(board)
-    W, H = (x1 - x0 + 2 * margin_m) * 1000, (y1 - y0 + 2 * margin_m) * 1000
-    mm = margin_m * 1000
-    parts = [
-        '<?xml version="1.0" encoding="UTF-8"?>',
-        f'<svg xmlns="http://www.w3.org/2000/svg" width="{W:.3f}mm" height="{H:.3f}mm" viewBox="0 0 {W:.3f} {H:.3f}">',
-        f"<!-- rgbt board: {board.type} {board.rows}x{board.cols} -->",
-        f'<rect x="0" y="0" width="{W:.3f}" height="{H:.3f}" fill="white" stroke="#cccccc" stroke-width="0.2"/>',
-    ]
-    rects, discs = _shapes(board)
-    d = "".join(f"M{a * 1000 + mm:.3f} {b * 1000 + mm:.3f}H{c * 1000 + mm:.3f}V{e * 1000 + mm:.3f}"
-                f"H{a * 1000 + mm:.3f}z" for a, b, c, e in rects)
-    if d:
-        parts.append(f'<path d="{d}" fill="black"/>')
-    for x, y, r in discs:
-        parts.append(f'<circle cx="{x * 1000 + mm:.3f}" cy="{y * 1000 + mm:.3f}" r="{r * 1000:.3f}" fill="black"/>')
-    parts.append("</svg>")
-    return "\n".join(parts)

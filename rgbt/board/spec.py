@@ -1,4 +1,4 @@
-"""Calibration boards: the board spec, its 3D points, and printable files at true scale.
+"""Calibration boards: the board spec, its 3D points, and loading board files (rgbt YAML, Kalibr, Basalt).
 
 Board frame: x right, y down, z into the board, origin at the top-left tag's top-left corner
 (the top-left corner of its black border square), tags upright (readable) in the board image.
@@ -16,21 +16,18 @@ import cv2
 import numpy as np
 import yaml
 
+from rgbt.board.base import APRILTAG_DICTIONARIES, BOARD_TYPES
+from rgbt.board.layout import check_pattern_board, pattern_keypoint_positions
+from rgbt.board.render import board_svg, render_board, tag_cells, write_print_files
+from rgbt.errors import BoardError
+
 __all__ = [
+    "APRILTAG_DICTIONARIES",
+    "BOARD_TYPES",
     "Board",
     "BoardError",
     "load_board",
-    "APRILTAG_DICTIONARIES",
 ]
-
-APRILTAG_DICTIONARIES = {
-    "tag16h5": cv2.aruco.DICT_APRILTAG_16h5,
-    "tag25h9": cv2.aruco.DICT_APRILTAG_25h9,
-    "tag36h10": cv2.aruco.DICT_APRILTAG_36h10,
-    "tag36h11": cv2.aruco.DICT_APRILTAG_36h11,
-}
-
-BOARD_TYPES = ("apriltag_grid", "chessboard", "circles", "charuco")
 
 # Keys each board type needs in its YAML; everything else has a default.
 _REQUIRED = {
@@ -39,10 +36,6 @@ _REQUIRED = {
     "circles": ("rows", "cols", "spacing_m"),
     "charuco": ("rows", "cols", "square_size_m", "marker_size_m"),
 }
-
-
-class BoardError(ValueError):
-    """A board file is missing a key, has a wrong value, or cannot be read."""
 
 
 @dataclass(frozen=True)
@@ -65,7 +58,7 @@ class Board:
     centre spacing ``spacing_m``; asymmetric grids (``symmetric: false``) follow OpenCV: circle
     (r, c) at ((2c + r % 2) * spacing, r * spacing). ``charuco``: ``rows`` x ``cols`` squares,
     ``marker_size_m`` markers from ``dictionary`` (e.g. ``DICT_5X5_100``). Keypoint layouts and
-    detection: ``rgbt.patterns``.
+    detection: ``rgbt.board.layout`` and ``rgbt.detect.points``.
     """
 
     rows: int
@@ -112,8 +105,6 @@ class Board:
                     f"{self.family} ({n_dict} codes)"
                 )
         else:
-            from rgbt.patterns import check_pattern_board
-
             object.__setattr__(self, "hidden_squares", tuple(int(v) for v in self.hidden_squares))
             check_pattern_board(self)
 
@@ -177,7 +168,7 @@ class Board:
     # Keypoints: one integer key per detectable point, so detections in different images (and
     # different cameras) can be intersected and matched to 3D points without caring about board type.
     # apriltag_grid: key = 5 * tag_id + k, k = 0..3 corners TL, TR, BR, BL, k = 4 centre.
-    # chessboard / circles / charuco: key = index of the corner or circle (see rgbt.patterns).
+    # chessboard / circles / charuco: key = index of the corner or circle (see rgbt.board.layout).
     def keypoint_positions(self, keys: np.ndarray | list[int]) -> np.ndarray:
         """3D board points (M, 3) for keypoint keys (M,)."""
         keys = np.asarray(keys, dtype=np.int64).reshape(-1)
@@ -187,8 +178,6 @@ class Board:
                 return np.zeros((0, 3))
             uniq, inv = np.unique(ids, return_inverse=True)
             return self.tag_points(uniq)[inv, k]
-        from rgbt.patterns import pattern_keypoint_positions
-
         return pattern_keypoint_positions(self, keys)
 
     @property
@@ -200,10 +189,7 @@ class Board:
     # ----------------------------------------------------------------------------------- rendering
     def tag_cells(self, tag_id: int) -> np.ndarray:
         """The tag's cell pattern as a bool array (True = black), shape (n, n), n = code + 2*border."""
-        d = cv2.aruco.getPredefinedDictionary(APRILTAG_DICTIONARIES[self.family])
-        n = d.markerSize + 2 * self.border_bits
-        img = cv2.aruco.generateImageMarker(d, int(tag_id), n, borderBits=self.border_bits)
-        return img < 128
+        return tag_cells(self.family, self.border_bits, tag_id)
 
     def render(self, px_per_m: float, margin_m: float | None = None) -> tuple[np.ndarray, float]:
         """Render the board as an 8-bit image (black tags on white).
@@ -212,87 +198,15 @@ class Board:
         ``((x + margin_m) * px_per_m - 0.5, (y + margin_m) * px_per_m - 0.5)`` (OpenCV pixel centres).
         Cells are filled by area coverage, so edges are anti-aliased and unbiased.
         """
-        if self.type != "apriltag_grid":
-            from rgbt.patterns import render_pattern
-
-            return render_pattern(self, px_per_m, margin_m)
-        if margin_m is None:
-            margin_m = max(self.tag_spacing_m, self.tag_size_m * 0.25)
-        w_m, h_m = self.size_m
-        W = int(np.ceil((w_m + 2 * margin_m) * px_per_m))
-        H = int(np.ceil((h_m + 2 * margin_m) * px_per_m))
-        # Supersample 4x then area-average: exact coverage to 1/16 px for any scale.
-        ss = 4
-        canvas = np.zeros((H * ss, W * ss), dtype=np.uint8)
-        f = px_per_m * ss
-        for tid in self.tag_ids:
-            r, c = self.tag_grid_position(int(tid))
-            cells = self.tag_cells(int(tid))
-            n = cells.shape[0]
-            cell = self.tag_size_m / n
-            x0 = margin_m + c * self.pitch_m
-            y0 = margin_m + r * self.pitch_m
-            for i, j in zip(*np.nonzero(cells), strict=True):
-                xa, ya = int(round((x0 + j * cell) * f)), int(round((y0 + i * cell) * f))
-                xb, yb = int(round((x0 + (j + 1) * cell) * f)), int(round((y0 + (i + 1) * cell) * f))
-                canvas[ya:yb, xa:xb] = 255
-        black = cv2.resize(canvas, (W, H), interpolation=cv2.INTER_AREA)
-        return (255 - black).astype(np.uint8), float(margin_m)
+        return render_board(self, px_per_m, margin_m)
 
     def to_svg(self, margin_m: float | None = None) -> str:
         """SVG of the board in millimetres at true scale (black cells as merged rectangles per row)."""
-        if self.type != "apriltag_grid":
-            from rgbt.patterns import pattern_svg
-
-            return pattern_svg(self, margin_m)
-        if margin_m is None:
-            margin_m = max(self.tag_spacing_m, self.tag_size_m * 0.25)
-        w_m, h_m = self.size_m
-        W, H = (w_m + 2 * margin_m) * 1000, (h_m + 2 * margin_m) * 1000
-        parts = [
-            '<?xml version="1.0" encoding="UTF-8"?>',
-            f'<svg xmlns="http://www.w3.org/2000/svg" width="{W:.3f}mm" height="{H:.3f}mm" '
-            f'viewBox="0 0 {W:.3f} {H:.3f}">',
-            f"<!-- rgbt board: {self.family} {self.rows}x{self.cols}, tag {self.tag_size_m * 1000:g} mm, "
-            f"gap {self.tag_spacing_m * 1000:g} mm; black = vinyl -->",
-            f'<rect x="0" y="0" width="{W:.3f}" height="{H:.3f}" fill="none" stroke="#cccccc" stroke-width="0.2"/>',
-        ]
-        for tid in self.tag_ids:
-            r, c = self.tag_grid_position(int(tid))
-            cells = self.tag_cells(int(tid))
-            n = cells.shape[0]
-            cell = self.tag_size_m * 1000 / n
-            x0 = (margin_m + c * self.pitch_m) * 1000
-            y0 = (margin_m + r * self.pitch_m) * 1000
-            d = []
-            for i in range(n):
-                j = 0
-                while j < n:
-                    if cells[i, j]:
-                        k = j
-                        while k < n and cells[i, k]:
-                            k += 1
-                        d.append(f"M{x0 + j * cell:.3f} {y0 + i * cell:.3f}h{(k - j) * cell:.3f}"
-                                 f"v{cell:.3f}h{-(k - j) * cell:.3f}z")
-                        j = k
-                    else:
-                        j += 1
-            parts.append(f'<path id="tag{int(tid)}" d="{"".join(d)}" fill="black"/>')
-        parts.append("</svg>")
-        return "\n".join(parts)
+        return board_svg(self, margin_m)
 
     def write_print_files(self, out_stem: str | Path, dpi: float = 300.0) -> tuple[Path, Path]:
         """Write ``<stem>.svg`` (mm, for a vinyl cutter) and ``<stem>.png`` at ``dpi``; returns both paths."""
-        stem = Path(out_stem)
-        stem.parent.mkdir(parents=True, exist_ok=True)
-        svg = stem.with_suffix(".svg")
-        svg.write_text(self.to_svg())
-        img, _ = self.render(px_per_m=dpi / 0.0254)
-        png = stem.with_suffix(".png")
-        from PIL import Image
-
-        Image.fromarray(img).save(png, dpi=(dpi, dpi))
-        return svg, png
+        return write_print_files(self, out_stem, dpi)
 
     # ------------------------------------------------------------------------------------------ io
     def to_dict(self) -> dict[str, Any]:
