@@ -148,6 +148,7 @@ class Board:
         return ids[~np.isin(ids, np.asarray(self.excluded_ids, dtype=int))]
 
     def has_id(self, tag_id: int) -> bool:
+        """Whether ``tag_id`` is a usable tag of this board."""
         return bool(np.any(self.tag_ids == tag_id))
 
     # ------------------------------------------------------------------------------------ geometry
@@ -210,6 +211,7 @@ class Board:
 
     # ------------------------------------------------------------------------------------------ io
     def to_dict(self) -> dict[str, Any]:
+        """The board's keys as a plain dict (the YAML a board file holds; ``extra`` left out)."""
         d = asdict(self)
         d["excluded_ids"] = list(self.excluded_ids)
         d["hidden_squares"] = list(self.hidden_squares)

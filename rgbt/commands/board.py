@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rgbt.board import load_board
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -20,8 +22,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rgbt.board import load_board
-
     board = load_board(args.board)
     out = args.out.with_suffix("") if args.out.suffix in (".svg", ".png") else args.out
     svg, png = board.write_print_files(out, dpi=args.dpi)

@@ -7,6 +7,10 @@ import json
 import sys
 from pathlib import Path
 
+from rgbt.board import load_board
+from rgbt.detect import detect_files, image_paths
+from rgbt.errors import ImageReadError
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -34,20 +38,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rgbt.board import load_board
-    from rgbt.cli import UserError
-    from rgbt.detect import detect_files, image_paths
-    from rgbt.io import ImageReadError
-
     board = load_board(args.board)
     files = image_paths(args.paths)
     if not files:
         raise ImageReadError(f"{', '.join(map(str, args.paths))}: no image files found")
-    try:
-        dets, bad = detect_files(files, board, camera=args.camera, backend=args.backend, refine=args.refine,
-                                 debug_dir=args.debug_dir, progress=not args.no_progress)
-    except ImportError as e:  # the optional pupil-apriltags backend
-        raise UserError(str(e)) from None
+    # without the optional pupil-apriltags, backend='pupil' raises MissingDependencyError (an RgbtError: one line)
+    dets, bad = detect_files(files, board, camera=args.camera, backend=args.backend, refine=args.refine,
+                             debug_dir=args.debug_dir, progress=not args.no_progress)
     for _, msg in bad:
         print(f"rgbt detect: skipped unreadable image: {msg}", file=sys.stderr)
     if not dets:

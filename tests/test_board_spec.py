@@ -1,12 +1,15 @@
-import json
-import xml.etree.ElementTree as ET
+"""The board spec: ids and 3D points, loading rgbt, Kalibr and Basalt files, errors that name file and key."""
 
-import cv2
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from rgbt.board import Board, BoardError, load_board
-from rgbt.cli import main
+from rgbt.errors import RgbtError
 
 
 @pytest.fixture
@@ -25,21 +28,6 @@ def test_ids_and_points(board):
     assert board.size_m == pytest.approx((0.704, 0.496))
 
 
-def test_render_places_tags_where_points_say(board):
-    """Rendered tags are detected at the documented pixel positions (OpenCV pixel centres)."""
-    ppm = 2000.0
-    img, margin = board.render(ppm)
-    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11))
-    params = det.getDetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    det.setDetectorParameters(params)
-    corners, ids, _ = det.detectMarkers(img)
-    assert sorted(ids.ravel().tolist()) == board.tag_ids.tolist()
-    i = ids.ravel().tolist().index(8)
-    expected = (board.tag_points([8])[0, :4, :2] + margin) * ppm - 0.5
-    np.testing.assert_allclose(corners[i][0], expected, atol=0.6)
-
-
 def test_kalibr_and_basalt_files_load(tmp_path):
     k = tmp_path / "aprilgrid.yaml"
     k.write_text("target_type: 'aprilgrid'\ntagCols: 6\ntagRows: 6\ntagSize: 0.088\ntagSpacing: 0.3\n")
@@ -55,8 +43,6 @@ def test_kalibr_and_basalt_files_load(tmp_path):
 
 
 def test_shipped_configs_load():
-    from pathlib import Path
-
     root = Path(__file__).resolve().parents[1] / "configs"
     b = load_board(root / "paper_metal_vinyl_board.yaml")
     assert b.family == "tag36h11" and 12 not in b.tag_ids
@@ -86,22 +72,8 @@ def test_missing_board_file(tmp_path):
         load_board(tmp_path / "nope.yaml")
 
 
-def test_board_command_writes_true_scale_svg_and_png(tmp_path, capsys):
-    from PIL import Image
+def test_board_error_is_the_named_error():
+    import rgbt.board
 
-    cfg = tmp_path / "b.yaml"
-    cfg.write_text("rows: 2\ncols: 3\ntag_size_m: 0.1\ntag_spacing_m: 0.02\n")
-    assert main(["board", "--board", str(cfg), "--out", str(tmp_path / "print"), "--dpi", "100"]) == 0
-    svg = ET.parse(tmp_path / "print.svg").getroot()
-    # pattern 3*100 + 2*20 = 340 mm wide plus a 25 mm margin on each side
-    assert svg.attrib["width"] == "390.000mm"
-    assert len([e for e in svg.iter() if e.tag.endswith("path")]) == 6
-    png = Image.open(tmp_path / "print.png")
-    assert png.size[0] == pytest.approx(0.390 / 0.0254 * 100, abs=1)
-    assert png.info["dpi"][0] == pytest.approx(100, abs=0.01)
-    assert "print.svg" in capsys.readouterr().out
-
-
-def test_board_command_bad_file_exit_code(tmp_path, capsys):
-    assert main(["board", "--board", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "x")]) == 2
-    assert "missing.yaml" in capsys.readouterr().err
+    assert rgbt.board.BoardError is BoardError
+    assert issubclass(BoardError, RgbtError) and issubclass(BoardError, ValueError)
