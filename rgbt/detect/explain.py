@@ -36,7 +36,7 @@ def _id_range(board: Board) -> str:
 
 
 def explain_none(found: dict[str, Found], board: Board, camera: str, gray: np.ndarray,
-                  prepared: np.ndarray, polarities: list[str]) -> str:
+                 prepared: np.ndarray, polarities: list[str]) -> str:
     """Why no tag was found, in plain words: foreign ids, no contrast, no squares, too small, blurred, wrong family."""
     foreign = sorted(set().union(*(f.foreign for f in found.values())))
     which = "in either polarity" if len(polarities) > 1 else f"({polarities[0]} polarity)"

@@ -164,7 +164,7 @@ def pattern_template(family: str, border_bits: int, tag_id: int, px: int, blur: 
 
 
 def align_predicted(gray: np.ndarray, quads: np.ndarray, board: Board, ids: Sequence[int], dark_tags: bool,
-                     blur_px: float) -> tuple[np.ndarray, np.ndarray]:
+                    blur_px: float) -> tuple[np.ndarray, np.ndarray]:
     """Re-place predicted tags by finding their known pattern in a locally rectified patch.
 
     A prediction from neighbours can be off by a cell or more where lens distortion is strong (the edge of
@@ -192,7 +192,7 @@ def align_predicted(gray: np.ndarray, quads: np.ndarray, board: Board, ids: Sequ
             if px >= patch.shape[0] - 2:
                 continue
             tmpl, mask = pattern_template(board.family, board.border_bits, int(tag_id), px, round(blur * s, 1),
-                                           dark_tags)
+                                          dark_tags)
             res = np.nan_to_num(cv2.matchTemplate(patch, tmpl, cv2.TM_CCOEFF_NORMED, mask=mask), nan=-1.0,
                                 posinf=-1.0, neginf=-1.0)
             j, i = np.unravel_index(int(np.argmax(res)), res.shape)
@@ -221,7 +221,7 @@ def align_predicted(gray: np.ndarray, quads: np.ndarray, board: Board, ids: Sequ
 
 
 def recover_missing(gray: np.ndarray, board: Board, ids: np.ndarray, corners: np.ndarray, dark_tags: bool,
-                     sigma: float, size: tuple[int, int], rejected: Sequence[np.ndarray] = (), rounds: int = 6
+                    sigma: float, size: tuple[int, int], rejected: Sequence[np.ndarray] = (), rounds: int = 6
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Find board tags the decoder missed where the found neighbours say they must be.
 

@@ -102,7 +102,7 @@ class _TagModel:
 
 
 def refine_template(gray: np.ndarray, corners: np.ndarray, cells: np.ndarray, gap_cells: float, sigma: float,
-                     iterations: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                    iterations: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Fit a blurred model of each whole tag (its known code) to the image by Levenberg-Marquardt.
 
     Geometry per tag: a homography (updated compositionally in centred tag coordinates) plus a bow of each

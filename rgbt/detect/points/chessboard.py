@@ -236,7 +236,7 @@ def _chessboard_sb(gray: np.ndarray, board: Board, info: dict[str, Any]) -> Patt
     # SB's own sub-pixel step leaves ~0.1 px; a saddle refinement does better (tests).
     pts = _final_subpix(gray, pts, _min_spacing(keys, pts, n_c))
     return pattern_result(keys, pts, (w, h), "", {**info, "method": "sb", "partial": False, "scale": round(scale, 4),
-                                           **oinfo})
+                                                  **oinfo})
 
 
 def _chessboard_grid(gray: np.ndarray, board: Board, info: dict[str, Any], min_points: int) -> PatternResult:

@@ -44,7 +44,7 @@ _RING = np.stack([np.cos(np.arange(_N_RING) * 2 * np.pi / _N_RING),
 
 
 def ring_check(img: np.ndarray, pts: np.ndarray, radius: float, min_contrast: float,
-                tol: float | None = math.radians(25)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               tol: float | None = math.radians(25)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """X-junction test: a ring around a checkerboard corner crosses exactly 4 edges, opposite ones
     collinear (lines through the corner stay straight under perspective). ``tol=None`` checks only
     the crossing count and contrast (for integer-pixel candidates, whose offset skews the angles).
@@ -354,7 +354,7 @@ class _Grower:
         if not ok[0]:
             return -1
         self.c = Corners(np.vstack([self.c.pts, p[None]]), np.vstack([self.c.ang, ang]),
-                          np.concatenate([self.c.contrast, con]), np.concatenate([self.c.radius, [radius]]))
+                         np.concatenate([self.c.contrast, con]), np.concatenate([self.c.radius, [radius]]))
         j = len(self.c.pts) - 1
         if not self._angles_ok(j, dirs) or not self._edge_ok(self.c.pts[nb], p, self.c.contrast[nb]):
             return -1
@@ -410,7 +410,7 @@ def _largest_component(grid: dict[tuple[int, int], int]) -> dict[tuple[int, int]
 
 
 def grow_grids(img_f: np.ndarray, sigmas: list[float],
-                target: int) -> tuple[dict[tuple[int, int], np.ndarray], dict[str, Any]]:
+               target: int) -> tuple[dict[tuple[int, int], np.ndarray], dict[str, Any]]:
     """Best lattice grown from several seeds over the multi-scale candidates: (lattice -> point), stats."""
     c = _xcorners_multiscale(img_f, sigmas)
     best: dict[tuple[int, int], np.ndarray] = {}
