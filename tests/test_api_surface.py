@@ -40,12 +40,13 @@ def test_module_keeps_its_public_names(module):
 
 
 def test_inventory_lists_every_public_module():
-    """Every module with an ``__all__`` is in the inventory, so new public names get recorded too."""
+    """Every top-level module and subpackage (``rgbt.X``) with an ``__all__`` is in the inventory, so new public
+    names get recorded too (the files inside a subpackage are reached through its ``__init__``)."""
     import pkgutil
 
     unlisted = []
     for m in pkgutil.walk_packages(rgbt.__path__, "rgbt."):
-        if m.name.rsplit(".", 1)[-1].startswith("_") or m.name.startswith("rgbt.commands"):
+        if m.name.count(".") != 1 or m.name.rsplit(".", 1)[-1].startswith("_") or m.name == "rgbt.commands":
             continue
         mod = importlib.import_module(m.name)
         if hasattr(mod, "__all__") and m.name not in SURFACE["modules"]:
