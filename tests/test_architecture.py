@@ -25,7 +25,7 @@ LAYERS: dict[str, int] = {
     "rgbt.pairing": 7,
     "rgbt.rig": 8,
     "rgbt.warp": 9,
-    "rgbt.dataset": 10, "rgbt.transforms": 10,
+    "rgbt.dataset": 10, "rgbt.transforms": 10, "rgbt.stats": 10,
     "rgbt.export": 11, "rgbt.report": 11, "rgbt.pipeline": 11,
     "rgbt.commands": 12, "rgbt.cli": 12,
 }

@@ -20,6 +20,7 @@ from rgbt.board.base import APRILTAG_DICTIONARIES, BOARD_TYPES
 from rgbt.board.layout import check_pattern_board, pattern_keypoint_positions
 from rgbt.board.render import board_svg, render_board, tag_cells, write_print_files
 from rgbt.errors import BoardError
+from rgbt.utils import read_text_file
 
 __all__ = [
     "APRILTAG_DICTIONARIES",
@@ -281,10 +282,7 @@ def load_board(path: str | Path) -> Board:
         BoardError: naming the file and the missing or wrong key.
     """
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise BoardError(f"{p}: cannot read board file ({e.strerror or e})") from None
+    text = read_text_file(p, "board", error=BoardError)
     try:
         d = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
     except (yaml.YAMLError, json.JSONDecodeError) as e:

@@ -9,6 +9,7 @@ from .files import (
     jsonable,
     list_images,
     read_json_file,
+    read_text_file,
 )
 from .loader import pass_through
 from .optional import optional_import
@@ -26,6 +27,7 @@ __all__ = [
     "pass_through",
     "percentiles",
     "read_json_file",
+    "read_text_file",
     "rms",
     "to_gray",
     "to_uint8",

@@ -23,6 +23,7 @@ __all__ = [
     "jsonable",
     "list_images",
     "read_json_file",
+    "read_text_file",
 ]
 
 # every image file ending rgbt reads (detection, pairing, calibrate-camera, the dataset's masks)
@@ -107,6 +108,15 @@ def atomic_write_text(path: str | Path, text: str, *, fsync: bool = False) -> Pa
     return atomic_write_bytes(path, text.encode(), fsync=fsync)
 
 
+def read_text_file(path: str | Path, what: str, error: type[RgbtError] = CalibrationError) -> str:
+    """The text of a file; a missing or unreadable one raises ``error`` naming the file ("cannot read WHAT file")."""
+    p = Path(path)
+    try:
+        return p.read_text()
+    except OSError as e:
+        raise error(f"{p}: cannot read {what} file ({e.strerror or e})") from None
+
+
 def read_json_file(path: str | Path, what: str, error: type[RgbtError] = CalibrationError) -> Any:
     """Parse a JSON file; a missing/unreadable file or bad JSON raises ``error`` naming the file.
 
@@ -116,10 +126,7 @@ def read_json_file(path: str | Path, what: str, error: type[RgbtError] = Calibra
         error: the named error class to raise.
     """
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise error(f"{p}: cannot read {what} file ({e.strerror or e})") from None
+    text = read_text_file(p, what, error)
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:
