@@ -24,7 +24,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from rgbt.board import Board
+from rgbt.board import Board, pattern_valid_keys
 from rgbt.calibration import CameraModel, Extrinsics, Homography, RigCalibration, homography_from_extrinsics
 from rgbt.errors import DatasetError
 from rgbt.utils import read_json_file
@@ -72,6 +72,11 @@ class SyntheticView:
     thermal_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     rgb_all: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 2)))
     thermal_all: np.ndarray = field(default_factory=lambda: np.zeros((0, 5, 2)))
+    # every board type: keypoint keys visible in each camera and their exact distorted pixels (M, 2)
+    rgb_keys: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    rgb_uv: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    thermal_keys: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    thermal_uv: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
 
 DEFAULT_BOARD = Board(rows=6, cols=8, tag_size_m=0.09, tag_spacing_m=0.027, name="synthetic-board")
@@ -219,26 +224,59 @@ class SyntheticRig:
         keep = inside & (z > 0).all(axis=1) & ok_model & facing
         return ids[keep], uv[keep]
 
+    def true_keypoints(self, board: Board, name: str, R_c: np.ndarray, t_c: np.ndarray,
+                       border_px: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+        """Keys (M,) and exact distorted pixels (M, 2) of the board's keypoints that camera ``name`` sees.
+
+        Works for every board type (AprilTag keys ``5 * id + k`` of fully visible tags; chessboard corners,
+        circle centres and ChArUco corners by index): a point is kept when it is in front of the camera,
+        ``border_px`` inside the image, inside the lens model's valid field and the board faces the camera.
+        For circles the pixel is the projection of the circle's *centre* (not the centroid of its image).
+        """
+        if board.type == "apriltag_grid":
+            ids, uv = self._true_points(board, name, R_c, t_c, border_px)
+            keys = (5 * ids[:, None] + np.arange(5)[None, :]).reshape(-1)
+            return keys, uv.reshape(-1, 2)
+        cam = self.camera(name)
+        keys = pattern_valid_keys(board)
+        Xc = board.keypoint_positions(keys) @ R_c.T + t_c
+        uv = cam.project(Xc)
+        w, h = cam.image_size
+        back = cam.undistort_points(uv, to_normalized=True)
+        ok_model = np.linalg.norm(back - Xc[:, :2] / Xc[:, 2:3], axis=1) < 1e-6
+        inside = ((uv[:, 0] >= border_px) & (uv[:, 0] <= w - 1 - border_px)
+                  & (uv[:, 1] >= border_px) & (uv[:, 1] <= h - 1 - border_px))
+        facing = (Xc @ R_c[:, 2]) > 0
+        keep = ok_model & inside & facing & (Xc[:, 2] > 0)
+        return keys[keep], uv[keep]
+
     def _render_pair(self, board: Board, R_b: np.ndarray, t_b: np.ndarray, rng: np.random.Generator,
                      kind: str) -> SyntheticView:
         R_t, t_t = self.to_camera("thermal", R_b, t_b)
         rgb = self._shade_rgb(board, R_b, t_b, rng, kind)
         th = self._shade_thermal(board, R_t, t_t, rng, kind)
-        ids_r, pts_r = self._true_points(board, "rgb", R_b, t_b)
-        ids_t, pts_t = self._true_points(board, "thermal", R_t, t_t)
+        if board.type == "apriltag_grid":
+            ids_r, pts_r = self._true_points(board, "rgb", R_b, t_b)
+            ids_t, pts_t = self._true_points(board, "thermal", R_t, t_t)
+        else:
+            ids_r = ids_t = np.zeros(0, int)
+            pts_r = pts_t = np.zeros((0, 5, 2))
         common, ir, it = np.intersect1d(ids_r, ids_t, return_indices=True)
+        keys_r, uv_r = self.true_keypoints(board, "rgb", R_b, t_b)
+        keys_t, uv_t = self.true_keypoints(board, "thermal", R_t, t_t)
         centre = np.array([*np.asarray(board.size_m) / 2, 0.0])
         return SyntheticView(
             rgb=rgb, thermal=th, ids=common, rgb_points=pts_r[ir], thermal_points=pts_t[it],
             distance_m=float((R_b @ centre + t_b)[2]), pose=(R_b, t_b), kind=kind, board=board,
             rgb_ids=ids_r, thermal_ids=ids_t, rgb_all=pts_r, thermal_all=pts_t,
+            rgb_keys=keys_r, rgb_uv=uv_r, thermal_keys=keys_t, thermal_uv=uv_t,
         )
 
     def render_board_view(self, pose: tuple[np.ndarray, np.ndarray],
-                          rng: np.random.Generator | int = 0) -> SyntheticView:
-        """Render the calibration board at ``pose`` (board→RGB frame) in both cameras."""
+                          rng: np.random.Generator | int = 0, board: Board | None = None) -> SyntheticView:
+        """Render the calibration board (or ``board``, of any type) at ``pose`` (board→RGB) in both cameras."""
         rng = np.random.default_rng(rng) if isinstance(rng, int) else rng
-        return self._render_pair(self.board, pose[0], pose[1], rng, "board")
+        return self._render_pair(board or self.board, pose[0], pose[1], rng, "board")
 
     def facade_pose(self, distance_m: float, rng: np.random.Generator, board: Board) -> tuple[np.ndarray, np.ndarray]:
         """A facade plane ``z = distance_m`` facing the rig (normal = RGB optical axis), grid shifted at random."""
