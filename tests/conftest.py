@@ -38,6 +38,24 @@ def flight_truth(flight_dir):
     return load_ground_truth(flight_dir)
 
 
+# --- intrinsics: exact synthetic views of the default rig's board, and one thermal calibration of them
+@pytest.fixture(scope="session")
+def views_by_camera(rig):
+    """24 views (seed 1, 0.25 px noise) of the board by each camera: {"rgb": [...], "thermal": [...]}."""
+    from helpers import views_by_camera_of
+
+    return views_by_camera_of(rig)
+
+
+@pytest.fixture(scope="session")
+def thermal_radtan(rig, views_by_camera):
+    """``calibrate_camera`` of the thermal views (pinhole-radtan)."""
+    from rgbt.intrinsics import calibrate_camera
+
+    return calibrate_camera(views_by_camera["thermal"], rig.board, image_size=rig.thermal.image_size,
+                            name="thermal")
+
+
 # --- rig/pairing/pipeline
 @pytest.fixture(scope="session")
 def exact0(rig):

@@ -4,14 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import board_poses, observe, views_by_camera_of
+from helpers import board_poses, observe
 
 from rgbt.intrinsics import calibrate_camera, image_coverage
-
-
-@pytest.fixture(scope="module")
-def views_by_camera(rig):
-    return views_by_camera_of(rig)
 
 
 def test_coverage_grid_and_corners():

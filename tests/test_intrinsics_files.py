@@ -6,21 +6,9 @@ import json
 
 import numpy as np
 import pytest
-from helpers import views_by_camera_of
 
 from rgbt.calibration import CalibrationError
-from rgbt.intrinsics import calibrate_camera, load_camera, save_camera
-
-
-@pytest.fixture(scope="module")
-def views_by_camera(rig):
-    return views_by_camera_of(rig)
-
-
-@pytest.fixture(scope="module")
-def thermal_radtan(rig, views_by_camera):
-    return calibrate_camera(views_by_camera["thermal"], rig.board, image_size=rig.thermal.image_size,
-                            name="thermal")
+from rgbt.intrinsics import load_camera, save_camera
 
 
 def test_camera_json_round_trip(tmp_path, thermal_radtan):

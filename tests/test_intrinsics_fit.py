@@ -14,23 +14,11 @@ from helpers import (
     interior,
     make_views,
     max_model_difference_px,
-    views_by_camera_of,
 )
 
 from rgbt.calibration import CameraModel
 from rgbt.intrinsics import calibrate_camera
 from rgbt.intrinsics.fit import _cv_message, _view_named_in
-
-
-@pytest.fixture(scope="module")
-def views_by_camera(rig):
-    return views_by_camera_of(rig)
-
-
-@pytest.fixture(scope="module")
-def thermal_radtan(rig, views_by_camera):
-    return calibrate_camera(views_by_camera["thermal"], rig.board, image_size=rig.thermal.image_size,
-                            name="thermal")
 
 
 @pytest.mark.parametrize("name", ["rgb", "thermal"])

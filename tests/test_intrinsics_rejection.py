@@ -3,15 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
-from helpers import FOCAL_TOL, focal_errors, views_by_camera_of
+from helpers import FOCAL_TOL, focal_errors
 
 from rgbt.intrinsics import calibrate_camera
-
-
-@pytest.fixture(scope="module")
-def views_by_camera(rig):
-    return views_by_camera_of(rig)
 
 
 def test_corrupted_view_is_rejected(rig, views_by_camera):

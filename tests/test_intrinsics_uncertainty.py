@@ -4,24 +4,12 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-import pytest
-from helpers import make_views, views_by_camera_of
+from helpers import make_views
 
 from rgbt.board import Board
 from rgbt.calibration import CameraModel
 from rgbt.intrinsics import calibrate_camera, parameter_std_from_jacobian
 from rgbt.synthetic import make_rig
-
-
-@pytest.fixture(scope="module")
-def views_by_camera(rig):
-    return views_by_camera_of(rig)
-
-
-@pytest.fixture(scope="module")
-def thermal_radtan(rig, views_by_camera):
-    return calibrate_camera(views_by_camera["thermal"], rig.board, image_size=rig.thermal.image_size,
-                            name="thermal")
 
 
 def test_jacobian_std_equals_opencv_for_pinhole(rig, thermal_radtan):

@@ -4,16 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import board_poses, focal_errors, views_by_camera_of
+from helpers import board_poses, focal_errors
 
 from rgbt.board import Board
 from rgbt.intrinsics import IntrinsicsError, TooFewViewsError, calibrate_camera
 from rgbt.io import ImageReadError
-
-
-@pytest.fixture(scope="module")
-def views_by_camera(rig):
-    return views_by_camera_of(rig)
 
 
 def test_chessboard_keys_work_too(rig):
