@@ -7,7 +7,9 @@ Each tag contributes 5 points: its corners TL, TR, BR, BL and its centre.
 
 from __future__ import annotations
 
+import difflib
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -235,22 +237,8 @@ class Board:
         if missing:
             raise BoardError(f"{source}: board YAML is missing required key(s) {', '.join(missing)} "
                              f"for type {btype!r}")
-        known = {f for f in cls.__dataclass_fields__ if f != "extra"}
-        kwargs = {k: v for k, v in d.items() if k in known}
-        extra = {k: v for k, v in d.items() if k not in known}
+        kwargs, extra = _parse_keys(d, source)
         try:
-            if "excluded_ids" in kwargs:
-                kwargs["excluded_ids"] = tuple(int(i) for i in (kwargs["excluded_ids"] or ()))
-            if "hidden_squares" in kwargs:
-                kwargs["hidden_squares"] = tuple(int(i) for i in (kwargs["hidden_squares"] or ()))
-            if "symmetric" in kwargs and not isinstance(kwargs["symmetric"], bool):
-                raise ValueError(f"symmetric must be true or false, got {kwargs['symmetric']!r}")
-            for k in ("rows", "cols", "border_bits", "first_id"):
-                if k in kwargs:
-                    kwargs[k] = int(kwargs[k])
-            for k in ("tag_size_m", "tag_spacing_m", "square_size_m", "marker_size_m", "spacing_m"):
-                if k in kwargs:
-                    kwargs[k] = float(kwargs[k])
             return cls(**kwargs, extra=extra)
         except (TypeError, ValueError) as e:
             raise BoardError(f"{source}: {e}") from None
@@ -260,19 +248,87 @@ class Board:
         missing = [k for k in ("tagCols", "tagRows", "tagSize", "tagSpacing") if k not in d]
         if missing:
             raise BoardError(f"{source}: Kalibr aprilgrid is missing key(s) {', '.join(missing)}")
-        size = float(d["tagSize"])
+        size = _number(d["tagSize"], "tagSize", source)
         return cls(
             type="apriltag_grid",
             family=str(d.get("tagFamily", "tag36h11")).replace("t36h11", "tag36h11").replace("tagtag", "tag"),
             border_bits=2,
-            rows=int(d["tagRows"]),
-            cols=int(d["tagCols"]),
+            rows=_integer(d["tagRows"], "tagRows", source),
+            cols=_integer(d["tagCols"], "tagCols", source),
             tag_size_m=size,
-            tag_spacing_m=float(d["tagSpacing"]) * size,
+            tag_spacing_m=_number(d["tagSpacing"], "tagSpacing", source) * size,
             first_id=0,
             id_order="right_to_left",
             name="kalibr-aprilgrid",
         )
+
+
+# ---------------------------------------------------------------------------------------------- strict keys
+_INT_KEYS = ("rows", "cols", "border_bits", "first_id")
+_FLOAT_KEYS = ("tag_size_m", "tag_spacing_m", "square_size_m", "marker_size_m", "spacing_m")
+_STR_KEYS = ("type", "family", "id_order", "dictionary", "name")
+# keys a board file may hold beyond the dataclass fields (kept in ``Board.extra``), with their kind
+EXTRA_KEYS: dict[str, str] = {"legacy_pattern": "bool", "circle_diameter_m": "float"}
+
+
+def _integer(v: Any, key: str, source: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise BoardError(f"{source}: {key} must be an integer, got {v!r}")
+    return int(v)
+
+
+def _number(v: Any, key: str, source: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise BoardError(f"{source}: {key} must be a number, got {v!r}")
+    if not math.isfinite(v):
+        raise BoardError(f"{source}: {key} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _flag(v: Any, key: str, source: str) -> bool:
+    if not isinstance(v, bool):
+        raise BoardError(f"{source}: {key} must be true or false, got {v!r}")
+    return v
+
+
+def _int_list(v: Any, key: str, source: str) -> tuple[int, ...]:
+    if v is None:
+        return ()
+    if not isinstance(v, (list, tuple)):
+        raise BoardError(f"{source}: {key} must be a list of integers, got {v!r}")
+    return tuple(_integer(i, f"{key} entry", source) for i in v)
+
+
+def _parse_keys(d: dict[str, Any], source: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Board-file keys → (Board keyword arguments, extra), each value type-checked with its key named.
+
+    Unknown keys are refused (with a "did you mean" suggestion): a misspelt ``excluded_id`` must not silently
+    exclude nothing.
+    """
+    known = [f for f in Board.__dataclass_fields__ if f != "extra"]
+    kwargs: dict[str, Any] = {}
+    extra: dict[str, Any] = {}
+    for k, v in d.items():
+        k = str(k)
+        if k in _INT_KEYS:
+            kwargs[k] = _integer(v, k, source)
+        elif k in _FLOAT_KEYS:
+            kwargs[k] = _number(v, k, source)
+        elif k in _STR_KEYS:
+            if not isinstance(v, str):
+                raise BoardError(f"{source}: {k} must be a string, got {v!r}")
+            kwargs[k] = v
+        elif k == "symmetric":
+            kwargs[k] = _flag(v, k, source)
+        elif k in ("excluded_ids", "hidden_squares"):
+            kwargs[k] = _int_list(v, k, source)
+        elif k in EXTRA_KEYS:
+            extra[k] = _flag(v, k, source) if EXTRA_KEYS[k] == "bool" else _number(v, k, source)
+        else:
+            close = difflib.get_close_matches(k, [*known, *EXTRA_KEYS], n=1, cutoff=0.6)
+            hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join([*known, *EXTRA_KEYS])}"
+            raise BoardError(f"{source}: unknown key {k!r}{hint}")
+    return kwargs, extra
 
 
 def load_board(path: str | Path) -> Board:
