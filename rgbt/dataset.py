@@ -8,8 +8,14 @@ neighbour from the frame they were drawn in.
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import shutil
+import socket
+import tempfile
 import warnings
+import weakref
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +39,9 @@ IMAGE_EXTENSIONS = IMAGE_SUFFIXES  # one list of image endings for the whole pac
 _DCT_FACTORS = (8, 4, 2, 1)
 _JPEG_MAGIC = b"\xff\xd8\xff"
 _MAX_CACHED_WARPS = 8  # per process; samples with many distinct distances rebuild grids instead of piling up
+_ON_ERROR = ("raise", "skip")
+# what a bad input file raises: ImageReadError (an OSError), DatasetError (a ValueError), missing files
+_SKIPPABLE = (OSError, ValueError)
 
 
 @dataclass(frozen=True)
@@ -93,6 +102,8 @@ def read_rgb(path: str | Path, reduction: Callable[[tuple[int, int]], int] | int
                 im.draft("RGB", (max(1, full[0] // s), max(1, full[1] // s)))
             im.load()
             img = np.asarray(im if im.mode == "RGB" else im.convert("RGB"))
+    except Image.DecompressionBombError as e:  # not an OSError: it would escape unnamed
+        raise ImageReadError(f"{p}: refused to decode ({e})") from None
     except (OSError, ValueError, SyntaxError) as e:
         raise ImageReadError(f"{p}: cannot decode JPEG (corrupt or truncated: {e})") from None
     h, w = img.shape[:2]
@@ -168,6 +179,53 @@ def _as_pair(item: Any) -> RGBTPair:
     return RGBTPair(Path(seq[0]), Path(seq[1]), mask, dist)
 
 
+# ---------------------------------------------------------------------------------------------- skipped files
+def _remove_owned(folder: Path, owner_pid: int) -> None:
+    if os.getpid() == owner_pid:  # never from a forked worker's copy
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+class _SkipLog:
+    """Where a dataset with ``on_error="skip"`` records the files it skipped: one JSON-lines file per process.
+
+    Worker processes append to their own ``skipped-HOST-PID.jsonl``; ``read`` gathers them all. Without a
+    folder, a temporary one is made and removed with the dataset (in the process that made it).
+    """
+
+    def __init__(self, folder: str | Path | None) -> None:
+        self._cleanup: Any = None
+        if folder is None:
+            self.folder = Path(tempfile.mkdtemp(prefix="rgbt-skipped-"))
+            self._cleanup = weakref.finalize(self, _remove_owned, self.folder, os.getpid())
+        else:
+            self.folder = Path(folder)
+            self.folder.mkdir(parents=True, exist_ok=True)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"folder": self.folder, "_cleanup": None}  # copies (workers) never remove the folder
+
+    def add(self, record: dict[str, Any]) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        with open(self.folder / f"skipped-{socket.gethostname()}-{os.getpid()}.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    def read(self) -> list[dict[str, Any]]:
+        seen: dict[tuple[Any, ...], dict[str, Any]] = {}
+        for f in sorted(self.folder.glob("skipped-*.jsonl")):
+            try:
+                lines = f.read_text().splitlines()
+            except OSError:
+                continue
+            for line in lines:
+                try:
+                    rec = json.loads(line)
+                except ValueError:  # a line cut short by a killed worker
+                    continue
+                if isinstance(rec, dict):
+                    seen.setdefault((rec.get("index"), rec.get("path"), rec.get("reason")), rec)
+        return sorted(seen.values(), key=lambda r: (r.get("index", -1), str(r.get("path"))))
+
+
 # ---------------------------------------------------------------------------------------------- the dataset
 class RGBTDataset(torch.utils.data.Dataset):
     """Registered RGB + thermal samples in the thermal camera's undistorted frame.
@@ -224,6 +282,24 @@ class RGBTDataset(torch.utils.data.Dataset):
         reduced_decode: decode JPEGs at reduced DCT scale (False: always full size).
         thermal_mode: how ``rgbt.io.read_thermal`` reads thermal files (``"auto"``: raw counts of a
             radiometric JPEG, grey files as stored, false-colour files through their palette).
+        on_error: ``"raise"`` (default): a sample whose files cannot be read raises (``ImageReadError``,
+            ``DatasetError``, naming the file). ``"skip"``: see *Skipping bad files* below.
+        skip_log_dir: with ``on_error="skip"``, the folder where every process (each DataLoader worker)
+            records the files it skipped, one ``skipped-HOST-PID.jsonl`` each (default: a temporary
+            folder removed with the dataset). ``skipped_files()`` reads them.
+
+    Skipping bad files (``on_error="skip"``)
+    ----------------------------------------
+    A sample ``i`` whose files cannot be read is replaced by the next readable sample in index order,
+    cyclically (``i + 1``, ``i + 2``, ..., wrapping to 0): the replacement depends only on ``i`` and on
+    which files are bad, never on workers or timing, and ``len()`` does not change. The replacement
+    keeps the *requested* index in ``meta["index"]`` (so ``RGBTAugment(seed=...)``, which seeds from
+    it, draws the same parameters as for a readable sample ``i``) and names the sample actually read in
+    ``meta["source_index"]`` (present in every sample in this mode; ``meta["rgb_path"]`` etc. are the
+    replacement's). Each bad file is logged once per process with a warning naming the file and the
+    reason, and recorded in ``skip_log_dir``; ``skipped_files()`` lists them all after an epoch, also
+    with ``num_workers > 0``. Errors raised by ``transforms`` are not skipped. When no sample can be
+    read, ``DatasetError`` is raised.
 
     Example:
         >>> ds = RGBTDataset.from_folders("rgb", "thermal", calibration="calibration.json",
@@ -235,7 +311,10 @@ class RGBTDataset(torch.utils.data.Dataset):
     def __init__(self, pairs: Iterable[Any], calibration: str | Path | RigCalibration, *,
                  distance_m: float | None = None, transforms: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
                  thermal_range: tuple[float, float] | None = None, mask_frame: str = "thermal",
-                 ignore_index: int = 255, reduced_decode: bool = True, thermal_mode: str = "auto") -> None:
+                 ignore_index: int = 255, reduced_decode: bool = True, thermal_mode: str = "auto",
+                 on_error: str = "raise", skip_log_dir: str | Path | None = None) -> None:
+        if on_error not in _ON_ERROR:
+            raise ValueError(f"on_error must be 'raise' or 'skip', got {on_error!r}")
         self.calibration = load_calibration(calibration)
         self.samples: list[RGBTPair] = [_as_pair(p) for p in pairs]
         with_mask = {s.mask is not None for s in self.samples}
@@ -258,6 +337,9 @@ class RGBTDataset(torch.utils.data.Dataset):
         self.unpaired_thermal: list[Path] = []
         self.missing_masks: list[Path] = []
         self._warps: dict[float | None, tuple[RGBTWarp, float]] = {}
+        self.on_error = on_error
+        self._skips = _SkipLog(skip_log_dir) if on_error == "skip" else None
+        self._bad: dict[int, str] = {}  # indices this process found unreadable (on_error="skip"), with the reason
 
     # --- constructors -----------------------------------------------------------------------------------
     @classmethod
@@ -269,7 +351,8 @@ class RGBTDataset(torch.utils.data.Dataset):
         DJI capture name) and find each pair's mask in ``masks_dir`` by the RGB or thermal stem.
 
         Files without a twin are listed in ``unpaired_rgb`` / ``unpaired_thermal`` (and pairs without a
-        mask in ``missing_masks``; they are left out) and reported with a warning.
+        mask in ``missing_masks``; they are left out) and reported with a warning. ``kwargs`` (``on_error``,
+        ``skip_log_dir``, ``thermal_range``, ...) go to the constructor.
         """
         rgb_dir, thermal_dir = Path(rgb_dir), Path(thermal_dir)
         found = pair_images(rgb_dir, thermal_dir)
@@ -301,7 +384,11 @@ class RGBTDataset(torch.utils.data.Dataset):
                       distance_m: float | None = None,
                       transforms: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
                       **kwargs: Any) -> RGBTDataset:
-        """Samples from a CSV with columns ``rgb``, ``thermal``, optional ``mask``, ``distance_m``."""
+        """Samples from a CSV with columns ``rgb``, ``thermal``, optional ``mask``, ``distance_m``.
+
+        ``kwargs`` (``on_error``, ``skip_log_dir``, ...) go to the constructor; a listed file that does not
+        exist raises when its sample is read (or is skipped with ``on_error="skip"``).
+        """
         path = Path(manifest)
         rows = read_csv_rows(path, header=True, error=DatasetError, unreadable=DatasetNotFoundError)
         base = path.parent
@@ -347,8 +434,60 @@ class RGBTDataset(torch.utils.data.Dataset):
         return len(self.samples)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        if not -len(self.samples) <= index < len(self.samples):
-            raise IndexError(f"index {index} out of range for {len(self.samples)} samples")
+        n = len(self.samples)
+        if not -n <= index < n:
+            raise IndexError(f"index {index} out of range for {n} samples")
+        i = index if index >= 0 else index + n
+        sample = self._load(i) if self.on_error == "raise" else self._load_or_replace(i)
+        if self.transforms is not None:
+            sample = self.transforms(sample)
+        return sample
+
+    def skipped_files(self) -> list[dict[str, Any]]:
+        """Every file skipped so far by this dataset and its copies in worker processes (``on_error="skip"``).
+
+        One record per bad sample: ``index``, ``path`` (the file the reason names, or None), ``rgb``,
+        ``thermal`` (``mask``), ``reason``; sorted by index. Empty with ``on_error="raise"``.
+        """
+        return self._skips.read() if self._skips is not None else []
+
+    @property
+    def skip_log_dir(self) -> Path | None:
+        """The folder of the skip records (``on_error="skip"``), else None."""
+        return self._skips.folder if self._skips is not None else None
+
+    def _load_or_replace(self, index: int) -> dict[str, Any]:
+        """Sample ``index``, or the next readable one after it (cyclically) in its place."""
+        n = len(self.samples)
+        for step in range(n):
+            j = (index + step) % n
+            if j in self._bad:
+                continue
+            try:
+                sample = self._load(j)
+            except _SKIPPABLE as e:
+                self._skip(j, e)
+                continue
+            sample["meta"]["index"] = index  # the requested index: augmentation seeds stay as they were
+            sample["meta"]["source_index"] = j
+            return sample
+        raise DatasetError(f"none of the {n} samples can be read (on_error='skip'); sample {index}: "
+                           f"{self._bad.get(index, '?')}")
+
+    def _skip(self, j: int, error: Exception) -> None:
+        """Record that sample ``j`` cannot be read: a warning, and a line in the skip log."""
+        reason = str(error) or type(error).__name__
+        s = self.samples[j]
+        files = {"rgb": str(s.rgb), "thermal": str(s.thermal), **({"mask": str(s.mask)} if s.mask else {})}
+        path = next((f for f in sorted(files.values(), key=len, reverse=True) if f in reason), None)
+        self._bad[j] = reason
+        assert self._skips is not None
+        self._skips.add({"index": j, "path": path, **files, "reason": reason})
+        shown = reason if path else f"{files['rgb']}, {files['thermal']}: {reason}"
+        warnings.warn(f"skipping sample {j} (on_error='skip'): {shown}", stacklevel=4)
+
+    def _load(self, index: int) -> dict[str, Any]:
+        """Read and warp sample ``index`` (0 <= index < len), transforms not applied."""
         s = self.samples[index]
         warp, density = self._warp(s.distance_m)
         cal_rgb = self.calibration.rgb.image_size
@@ -379,7 +518,7 @@ class RGBTDataset(torch.utils.data.Dataset):
         image[:3].clamp_(0.0, 1.0)  # bilinear weights can overshoot 1 by an ulp
         valid = valid[0]
         meta: dict[str, Any] = {
-            "index": index if index >= 0 else index + len(self.samples),
+            "index": index,
             "rgb_path": str(s.rgb), "thermal_path": str(s.thermal),
             "distance_m": warp.plane_distance_m, "calibration_hash": self.calibration_hash,
             "thermal_range": th_range, "thermal_dtype": str(th_info.get("dtype", "")),
@@ -390,8 +529,6 @@ class RGBTDataset(torch.utils.data.Dataset):
             sample["mask"] = self._read_mask(s.mask, warp, valid[0])
             meta["mask_path"] = str(s.mask)
         sample["meta"] = meta
-        if self.transforms is not None:
-            sample = self.transforms(sample)
         return sample
 
     def _read_mask(self, path: Path, warp: RGBTWarp, valid: torch.Tensor) -> torch.Tensor:

@@ -105,3 +105,19 @@ __all__ += ["DatasetNotFoundError"]
 
 
 # ---- errors added by the detection work (keep this block separate) ----
+
+
+# ---- errors added by the shards/dataset work (keep this block separate) ----
+__all__ += ["ExportLockedError", "ShardError", "ShardChecksumError"]
+
+
+class ExportLockedError(ExportError):
+    """Another export job is writing the same shards into this folder (names its pid, host and start time)."""
+
+
+class ShardError(ExportError):
+    """A tar shard cannot be read: not a tar, or a malformed member. Names the shard file (and the member)."""
+
+
+class ShardChecksumError(ShardError):
+    """A tar shard's size or sha256 differs from what the export manifest records (or no manifest lists it)."""

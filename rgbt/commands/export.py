@@ -53,7 +53,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Warp every RGB/thermal pair into the thermal camera's undistorted frame and write "
         "WebDataset tar shards (KEY.image.pth, KEY.valid.png, KEY.mask.png, KEY.json) and OUT/manifest.json. "
         "Unreadable images and files without a twin are skipped and listed in the manifest; the exit "
-        "code is then 3 (0 when nothing was skipped).",
+        "code is then 3 (0 when nothing was skipped). Exit code 2 for an error (bad settings, an existing "
+        "export in --out, or another export writing the same shards there: the message names its pid). "
+        "With --resume, finished shards whose size or sha256 no longer match their record are written "
+        "again; `rgbt verify OUT` checks a folder against its manifest.",
     )
     add_arguments(p)
     p.set_defaults(func=run)
@@ -82,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
           + (f"; kept {len(result.shards_resumed)} finished shard(s)" if result.shards_resumed else ""))
     state = "complete" if result.complete else "not complete yet (other jobs' shards are missing)"
     print(f"manifest: {result.manifest} ({state})")
+    for note in result.notes:
+        print(f"note: {note}", file=sys.stderr)
     if result.skipped:
         print(f"skipped {len(result.skipped)} input(s) (listed in the manifest):", file=sys.stderr)
         for s in result.skipped[:10]:

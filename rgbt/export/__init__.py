@@ -19,14 +19,20 @@ lock when it finishes, and the manifest says whether every shard is there (``"co
 A shard is written to a hidden temporary file, flushed to disk (fsync) and renamed into place, and
 only then is its record written (the same way), so an interrupted run never leaves a partial shard
 under a shard name; ``resume=True`` skips shards whose record and tar are both in place. The same
-inputs give byte-identical shards.
+inputs give byte-identical shards. Each finished shard's size and sha256 are in its record and in the
+manifest: ``resume=True`` redoes a shard whose tar no longer matches them, ``iter_shards(...,
+verify=True)`` refuses to read one, and ``verify_export`` (``rgbt verify OUT``) checks a whole folder.
+While a job runs it holds a lock file in the folder (``rgbt.export.lock``): the same job started
+twice is refused with ``ExportLockedError`` and leaves the first untouched.
 
 Inputs that cannot be read (corrupt or missing files, a twin that does not exist) are skipped and
 named, with the reason, in the shard records and in ``manifest.json``; the export goes on.
 
 Modules: ``plan`` (the plan, which shards a job writes), ``inputs`` (the dataset and its input records),
-``encode`` (a sample's files), ``writer`` (atomic shard and file writes, the lock), ``folder`` (what a
-folder holds), ``manifest`` (the JSON export manifest), ``reader`` (reading back), ``run`` (``export_dataset``).
+``encode`` (a sample's files), ``writer`` (atomic shard and file writes, the manifest lock), ``lock`` (the
+job lock: one export at a time per set of shards), ``folder`` (what a folder holds), ``manifest`` (the JSON
+export manifest), ``reader`` (reading back, ``verify=True``), ``verify`` (a folder against its manifest),
+``run`` (``export_dataset``).
 """
 
 from rgbt.errors import ExportError
@@ -35,6 +41,7 @@ from rgbt.export.manifest import read_export_manifest, read_manifest, write_mani
 from rgbt.export.plan import EXPORT_SCHEMA, shards_of_job
 from rgbt.export.reader import decode_sample, iter_shards, load_shard, shard_paths
 from rgbt.export.run import ExportResult, export_dataset
+from rgbt.export.verify import VerifyResult, verify_export
 
 __all__ = [
     "EXPORT_SCHEMA",
@@ -50,4 +57,6 @@ __all__ = [
     "iter_shards",
     "load_shard",
     "shards_of_job",
+    "verify_export",
+    "VerifyResult",
 ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,10 @@ def _existing(out: Path) -> tuple[dict[int, dict[str, Any]], set[int], list[Path
 
 
 def _finished(out: Path, k: int, rec: dict[str, Any] | None, plan_hash: str) -> bool:
-    """Whether tar shard ``k`` of the plan ``plan_hash`` is complete: its record is there and its tar has its size."""
+    """Whether tar shard ``k`` of the plan ``plan_hash`` is complete: its record is there and its tar has its size.
+
+    A cheap check (no read); ``_mismatch`` also compares the content with the record's sha256.
+    """
     if rec is None or rec.get("plan_hash") != plan_hash:
         return False
     tar = out / SHARD_PATTERN.format(k)
@@ -54,3 +58,30 @@ def _finished(out: Path, k: int, rec: dict[str, Any] | None, plan_hash: str) -> 
         return tar.stat().st_size == rec.get("bytes")
     except OSError:
         return False
+
+
+def _sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _mismatch(path: Path, size: Any, sha256: Any, what: str = "the manifest") -> str | None:
+    """Why the file ``path`` is not the shard ``what`` describes (its size and sha256); None when it is."""
+    try:
+        actual = path.stat().st_size
+    except FileNotFoundError:
+        return "missing"
+    except OSError as e:
+        return f"cannot read it ({e.strerror or e})"
+    if actual != size:
+        return f"{actual} bytes, {what} says {size}"
+    try:
+        digest = _sha256_file(path)
+    except OSError as e:
+        return f"cannot read it ({e.strerror or e})"
+    if digest != sha256:
+        return f"sha256 {digest[:16]}... differs from {what}'s {str(sha256)[:16]}..."
+    return None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import re
 import warnings
 from pathlib import Path
@@ -16,6 +17,15 @@ __all__ = ["dataset_for_export"]
 def _safe_stem(name: str) -> str:
     # WebDataset splits a member name at the first dot after the last slash: keys hold no dots.
     return re.sub(r"[^A-Za-z0-9_-]+", "_", name).strip("_")[:60] or "sample"
+
+
+def _strict(dataset: Any) -> Any:
+    """The dataset as the export reads it: an ``RGBTDataset`` with ``on_error="skip"`` becomes a copy that raises,
+    so an unreadable input is skipped and named in the manifest, never replaced by another sample."""
+    if isinstance(dataset, RGBTDataset) and dataset.on_error != "raise":
+        dataset = copy.copy(dataset)
+        dataset.on_error = "raise"
+    return dataset
 
 
 def _describe_inputs(dataset: Any) -> list[dict[str, Any]]:

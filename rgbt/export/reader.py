@@ -1,10 +1,19 @@
-"""Reading an export back: shard paths, samples from plain ``tarfile`` or webdataset's raw samples."""
+"""Reading an export back: shard paths, samples from plain ``tarfile`` or webdataset's raw samples.
+
+A shard that cannot be read raises ``ShardError`` naming the shard file and the member
+(``"OUT/shard-000001.tar: member '0000003_x.json': not valid JSON ..."``); with ``verify=True`` a
+shard whose size or sha256 differs from the export manifest's raises ``ShardChecksumError`` before any
+of its samples is yielded.
+"""
 
 from __future__ import annotations
 
 import io
 import json
+import pickle
+import re
 import tarfile
+import warnings
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -13,10 +22,14 @@ import cv2
 import numpy as np
 import torch
 
+from rgbt.errors import ExportError, ShardChecksumError, ShardError
+from rgbt.export.folder import _mismatch
 from rgbt.export.manifest import read_export_manifest
 from rgbt.export.plan import _SHARD_RE
 
 __all__ = ["decode_sample", "iter_shards", "load_shard", "shard_paths"]
+
+_GLOBAL_RE = re.compile(r"GLOBAL ([\w.]+)")
 
 
 def shard_paths(source: str | Path | Iterable[str | Path]) -> list[Path]:
@@ -31,11 +44,77 @@ def shard_paths(source: str | Path | Iterable[str | Path]) -> list[Path]:
     return [Path(s) for s in source]
 
 
-def _decode_png(data: bytes, what: str) -> np.ndarray:
-    arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+def _where(files: dict[str, Any], members: dict[str, str] | None, ext: str) -> str:
+    """``"SHARD: member 'KEY.EXT'"`` (or ``"sample 'KEY': member ..."`` without a shard) for an error message."""
+    key = files.get("__key__")
+    name = members.get(ext) if members and ext in members else f"{key}.{ext}"
+    url = files.get("__url__")
+    return f"{url}: member {name!r}" if url is not None else f"sample {key!r}: member {name!r}"
+
+
+def _load_tensor(data: bytes, where: str) -> Any:
+    """``torch.load`` with ``weights_only=True``, its failures as one short ``ShardError``."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "Detected pickle protocol ..." on foreign payloads
+            return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        m = _GLOBAL_RE.search(str(e))
+        if m:
+            raise ShardError(f"{where}: refuses to unpickle code (the payload asks for {m.group(1)}); rgbt shards "
+                             "hold plain tensors, so this file was not written by rgbt: do not load it with "
+                             "weights_only=False") from None
+        raise ShardError(f"{where}: not a tensor written by torch.save (refused by the weights-only "
+                         "unpickler)") from None
+    except Exception as e:  # noqa: BLE001 - torch.load raises many kinds on garbage (zip, EOF, runtime errors)
+        raise ShardError(f"{where}: not a tensor written by torch.save ({type(e).__name__}: {str(e)[:120]})") from None
+
+
+def _decode_png(data: Any, where: str) -> np.ndarray:
+    arr = None
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    elif isinstance(data, np.ndarray):
+        arr = data
     if arr is None:
-        raise ValueError(f"cannot decode {what} PNG")
+        raise ShardError(f"{where}: cannot decode it as a PNG image")
     return arr
+
+
+def _decode_meta(meta: Any, where: str) -> dict[str, Any]:
+    if meta is None:
+        return {}
+    if not isinstance(meta, dict):
+        try:
+            meta = json.loads(meta)
+        except (TypeError, ValueError) as e:
+            raise ShardError(f"{where}: not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise ShardError(f"{where}: not a JSON object (a {type(meta).__name__})")
+    return meta
+
+
+def _decode(files: dict[str, Any], members: dict[str, str] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {k: v for k, v in files.items() if k.startswith("__")}
+    raw = files.get("image.pth")
+    where = _where(files, members, "image.pth")
+    if raw is None:
+        have = ", ".join(sorted(k for k in files if not k.startswith("__"))) or "nothing"
+        raise ShardError(f"{where}: missing (sample {files.get('__key__')!r} has {have})")
+    image = raw if isinstance(raw, torch.Tensor) else _load_tensor(raw, where)
+    if isinstance(image, dict) and isinstance(image.get("image"), torch.Tensor):
+        image = image["image"]
+    if not isinstance(image, torch.Tensor):
+        raise ShardError(f"{where}: holds a {type(image).__name__}, not an image tensor")
+    out["image"] = image.to(torch.float32)
+    if files.get("valid.png") is not None:
+        v = _decode_png(files["valid.png"], _where(files, members, "valid.png"))
+        out["valid"] = torch.from_numpy(v > 0)[None]
+    if files.get("mask.png") is not None:
+        out["mask"] = torch.from_numpy(_decode_png(files["mask.png"], _where(files, members, "mask.png"))
+                                       .astype(np.int64))
+    out["meta"] = _decode_meta(files.get("json"), _where(files, members, "json"))
+    return out
 
 
 def decode_sample(files: dict[str, Any]) -> dict[str, Any]:
@@ -45,35 +124,20 @@ def decode_sample(files: dict[str, Any]) -> dict[str, Any]:
     (``wds.WebDataset(urls).map(decode_sample)``). Returns a sample like ``RGBTDataset``'s:
     ``"image"`` float32 (C, H, W), ``"valid"`` bool (1, H, W), ``"mask"`` int64 (H, W) when exported,
     ``"meta"`` dict; ``"__key__"`` (and ``"__url__"``) pass through.
+
+    Raises:
+        ShardError: a missing or malformed member (no image, an image that is not a tensor, a payload
+            that would run code, an undecodable PNG, a ``.json`` that is not a JSON object), naming the
+            shard (``__url__``) and the member.
     """
-    out: dict[str, Any] = {k: v for k, v in files.items() if k.startswith("__")}
-    raw = files.get("image.pth")
-    if raw is None:
-        raise ValueError(f"sample {files.get('__key__')!r} has no image.pth")
-    image = raw if isinstance(raw, torch.Tensor) else torch.load(io.BytesIO(raw), map_location="cpu",
-                                                                 weights_only=True)
-    if isinstance(image, dict):
-        image = image["image"]
-    out["image"] = image.to(torch.float32)
-    if files.get("valid.png") is not None:
-        v = _decode_png(files["valid.png"], "valid")
-        out["valid"] = torch.from_numpy(v > 0)[None]
-    if files.get("mask.png") is not None:
-        out["mask"] = torch.from_numpy(_decode_png(files["mask.png"], "mask").astype(np.int64))
-    meta = files.get("json")
-    out["meta"] = meta if isinstance(meta, dict) else (json.loads(meta) if meta is not None else {})
-    return out
+    return _decode(files, None)
 
 
-def iter_shards(source: str | Path | Iterable[str | Path], *, decode: bool = True) -> Iterator[dict[str, Any]]:
-    """Samples of tar shards, read with plain ``tarfile`` (no webdataset needed).
-
-    Args:
-        source: an export folder, one tar, or a list of tars.
-        decode: decode each sample (``decode_sample``); False yields the raw ``{ext: bytes}`` files.
-    """
-    for path in shard_paths(source):
-        current: dict[str, Any] = {}
+def _raw_samples(path: Path) -> Iterator[tuple[dict[str, Any], dict[str, str]]]:
+    """The raw files of each sample of one tar (and their member names), its read errors as ``ShardError``."""
+    current: dict[str, Any] = {}
+    members: dict[str, str] = {}
+    try:
         with tarfile.open(path, "r:") as tar:
             for member in tar:
                 if not member.isfile():
@@ -81,16 +145,70 @@ def iter_shards(source: str | Path | Iterable[str | Path], *, decode: bool = Tru
                 base = member.name.rsplit("/", 1)[-1]
                 key, _, ext = base.partition(".")
                 if current and current["__key__"] != key:
-                    yield decode_sample(current) if decode else current
-                    current = {}
+                    yield current, members
+                    current, members = {}, {}
                 if not current:
                     current = {"__key__": key, "__url__": str(path)}
                 f = tar.extractfile(member)
                 current[ext] = f.read() if f is not None else b""
-        if current:
-            yield decode_sample(current) if decode else current
+                members[ext] = member.name
+    except FileNotFoundError:
+        raise ShardError(f"{path}: no such shard file") from None
+    except (tarfile.TarError, EOFError, OSError) as e:
+        at = f" (after member {next(reversed(members.values()))!r})" if members else ""
+        raise ShardError(f"{path}: not a readable tar shard{at}: {e}") from None
+    if current:
+        yield current, members
 
 
-def load_shard(path: str | Path, *, decode: bool = True) -> list[dict[str, Any]]:
-    """All samples of one tar shard (``iter_shards`` of it)."""
-    return list(iter_shards([Path(path)], decode=decode))
+class _Expected:
+    """The size and sha256 the export manifest beside each shard records for it (``verify=True``)."""
+
+    def __init__(self) -> None:
+        self._by_folder: dict[Path, tuple[Path, dict[str, dict[str, Any]]] | None] = {}
+
+    def check(self, path: Path) -> None:
+        folder = path.parent
+        if folder not in self._by_folder:
+            manifest = folder / "manifest.json"
+            try:
+                m = read_export_manifest(manifest)
+            except ExportError:
+                self._by_folder[folder] = None
+            else:
+                self._by_folder[folder] = (manifest, {s["name"]: s for s in m.get("shards", [])})
+        found = self._by_folder[folder]
+        entry = found[1].get(path.name) if found else None
+        if found is None or entry is None:
+            raise ShardChecksumError(f"{path}: cannot verify it: no export manifest beside it lists this shard")
+        why = _mismatch(path, entry.get("bytes"), entry.get("sha256"))
+        if why is not None:
+            raise ShardChecksumError(f"{path}: does not match the export manifest {found[0]}: {why}")
+
+
+def iter_shards(source: str | Path | Iterable[str | Path], *, decode: bool = True,
+                verify: bool = False) -> Iterator[dict[str, Any]]:
+    """Samples of tar shards, read with plain ``tarfile`` (no webdataset needed).
+
+    Args:
+        source: an export folder, one tar, or a list of tars.
+        decode: decode each sample (``decode_sample``); False yields the raw ``{ext: bytes}`` files.
+        verify: before reading each shard, check its size and sha256 against the export manifest in
+            its folder (one extra read of the file).
+
+    Raises:
+        ShardError: a shard that is missing or not a tar, or a malformed member (named).
+        ShardChecksumError: with ``verify``, a shard that differs from its manifest entry or that no
+            manifest lists; raised before any sample of that shard is yielded.
+    """
+    expected = _Expected() if verify else None
+    for path in shard_paths(source):
+        if expected is not None:
+            expected.check(path)
+        for files, members in _raw_samples(path):
+            yield _decode(files, members) if decode else files
+
+
+def load_shard(path: str | Path, *, decode: bool = True, verify: bool = False) -> list[dict[str, Any]]:
+    """All samples of one tar shard (``iter_shards`` of it; ``verify`` as there)."""
+    return list(iter_shards([Path(path)], decode=decode, verify=verify))

@@ -20,8 +20,9 @@ from tqdm import tqdm
 from rgbt.calibration import save_calibration
 from rgbt.errors import ExportError
 from rgbt.export.encode import _IMAGE_DTYPES, _Encoded, _Encoder
-from rgbt.export.folder import _existing, _finished, _read_json
-from rgbt.export.inputs import _describe_inputs
+from rgbt.export.folder import _existing, _finished, _mismatch, _read_json
+from rgbt.export.inputs import _describe_inputs, _strict
+from rgbt.export.lock import job_lock
 from rgbt.export.manifest import write_manifest
 from rgbt.export.plan import _TMP_RE, EXPORT_SCHEMA, SHARD_PATTERN, _dumps, _plan_of, _shard_range, shards_of_job
 from rgbt.export.writer import _atomic_write, _ShardWriter
@@ -43,6 +44,7 @@ class ExportResult:
     seconds: float = 0.0
     skipped: list[dict[str, Any]] = field(default_factory=list)
     complete: bool = False
+    notes: list[str] = field(default_factory=list)
 
     @property
     def exit_code(self) -> int:
@@ -74,7 +76,8 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
             (seen with ``cv2.setNumThreads`` in a forked child after the parent ran OpenCV); it needs
             a picklable dataset (``RGBTDataset`` is) and costs a second or two per worker to start.
             ``None`` uses the DataLoader's default (fork on Linux).
-        resume: skip this job's shards that are already finished.
+        resume: skip this job's shards that are already finished: their record is there and the tar has
+            the record's size and sha256 (a shard that differs is written again, with a note).
         overwrite: write this job's shards again even if finished (each is replaced only when its new
             version is complete), and replace an export of other inputs or settings. Without
             ``resume`` or ``overwrite``, finding finished shards of this job raises ``ExportError``.
@@ -89,23 +92,48 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
         ``ExportResult``; ``exit_code`` is 3 when anything of this job's part (or an input left out
         before the dataset) was skipped, 0 otherwise.
 
+    While it runs, the job holds a lock file in ``out_dir`` (``rgbt.export.lock``): a second export
+    writing the same shards there is refused, and a lock left by a killed run is taken over (a note
+    in ``ExportResult.notes``). A dataset with ``on_error="skip"`` is read with ``"raise"`` here, so
+    unreadable inputs are skipped and named instead of replaced.
+
     Raises:
-        ExportError: an existing export in ``out_dir`` would be overwritten, or bad settings.
+        ExportError: an existing export in ``out_dir`` would be overwritten, or bad settings;
+            ``ExportLockedError`` (a subclass) when another export is writing these shards there.
     """
     _check_settings(resume, overwrite, samples_per_shard, image_dtype, workers)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ExportError(f"{out}: exists and is not a folder")
     t0 = time.perf_counter()
+    dataset = _strict(dataset)
     inputs = _describe_inputs(dataset)
     _check_ignore_index(dataset, inputs)
     plan = _plan_of(dataset, inputs, samples_per_shard, image_dtype, skipped_inputs, settings or {})
     mine = shards_of_job(plan["total_shards"], num_shards, shard_index)
-    records, done_mine = _prepare_folder(out, plan, mine, num_shards, shard_index, resume, overwrite)
+    result = ExportResult(out, out / "manifest.json")
+    with job_lock(out, plan, num_shards, shard_index) as lock:
+        result.notes.extend(lock.notes)
+        _run_job(dataset, out, plan, inputs, mine, result, samples_per_shard=samples_per_shard,
+                 image_dtype=image_dtype, num_shards=num_shards, shard_index=shard_index, resume=resume,
+                 overwrite=overwrite, calibration_source=calibration_source, progress=progress, workers=workers,
+                 mp_context=mp_context)
+        result.skipped = [*plan["skipped_inputs"], *result.skipped]
+        result.seconds = time.perf_counter() - t0
+        manifest = write_manifest(out)
+    result.complete = bool(manifest["complete"])
+    return result
+
+
+def _run_job(dataset: Any, out: Path, plan: dict[str, Any], inputs: list[dict[str, Any]], mine: list[int],
+             result: ExportResult, *, samples_per_shard: int, image_dtype: str, num_shards: int, shard_index: int,
+             resume: bool, overwrite: bool, calibration_source: str | Path | None, progress: bool, workers: int,
+             mp_context: str | None) -> None:
+    """Check the folder, write the plan files and this job's pending shards (the job lock is held)."""
+    records, done_mine = _prepare_folder(out, plan, mine, num_shards, shard_index, resume, overwrite, result.notes)
     _write_plan_files(out, plan, dataset, calibration_source)
 
     pending = [k for k in mine if overwrite or k not in done_mine]
-    result = ExportResult(out, out / "manifest.json")
     result.shards_resumed = [SHARD_PATTERN.format(k) for k in mine if k not in pending]
     for k in mine:
         if k not in pending:
@@ -118,11 +146,6 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
                        image_dtype=image_dtype, workers=workers, mp_context=mp_context)
     finally:
         bar.close()
-    result.skipped = [*plan["skipped_inputs"], *result.skipped]
-    result.seconds = time.perf_counter() - t0
-    manifest = write_manifest(out)
-    result.complete = bool(manifest["complete"])
-    return result
 
 
 def _check_settings(resume: bool, overwrite: bool, samples_per_shard: int, image_dtype: str, workers: int) -> None:
@@ -145,10 +168,11 @@ def _check_ignore_index(dataset: Any, inputs: list[dict[str, Any]]) -> None:
 
 
 def _prepare_folder(out: Path, plan: dict[str, Any], mine: list[int], num_shards: int, shard_index: int,
-                    resume: bool, overwrite: bool) -> tuple[dict[int, dict[str, Any]], list[int]]:
+                    resume: bool, overwrite: bool, notes: list[str]) -> tuple[dict[int, dict[str, Any]], list[int]]:
     """Refuse to destroy what ``out`` holds unless asked; clear this job's leftovers.
 
-    Returns the shard records found and this job's shards that are already finished.
+    Returns the shard records found and this job's shards that are already finished (with ``resume``:
+    whose tar also has its record's sha256; the others are written again and named in ``notes``).
     """
     total = plan["total_shards"]
     out.mkdir(parents=True, exist_ok=True)
@@ -167,6 +191,13 @@ def _prepare_folder(out: Path, plan: dict[str, Any], mine: list[int], num_shards
         names = ", ".join(SHARD_PATTERN.format(k) for k in done_mine[:3]) + (", ..." if len(done_mine) > 3 else "")
         raise ExportError(f"{out}: already holds {len(done_mine)} finished shard(s) of this export ({names}); "
                           "pass --resume to keep them and write the rest, or --overwrite to write them again")
+    if resume:
+        for k in list(done_mine):
+            name = SHARD_PATTERN.format(k)
+            why = _mismatch(out / name, records[k]["bytes"], records[k].get("sha256"), "its record")
+            if why is not None:
+                done_mine.remove(k)
+                notes.append(f"{out / name}: {why}; written again")
     # Leftovers of an interrupted run of this job (never another job's: those belong to other shards).
     for f in temps:
         m = _TMP_RE.match(f.name)
@@ -232,8 +263,10 @@ def _write_shard(out: Path, k: int, indices: range, stream: Iterator[_Encoded], 
             if enc.index != i:  # the DataLoader keeps the sampler's order
                 raise RuntimeError(f"export got sample {enc.index}, expected {i}")
             if enc.files is None:
-                skipped.append({**{x: inputs[i][x] for x in ("rgb", "thermal", "mask") if x in inputs[i]},
-                                "index": i, "reason": enc.reason, "stage": "read", "shard": name})
+                files = {x: inputs[i][x] for x in ("rgb", "thermal", "mask") if x in inputs[i]}
+                bad = next((f for f in files.values() if f in enc.reason), None)
+                skipped.append({**({"path": bad} if bad else {}), **files, "index": i, "reason": enc.reason,
+                                "stage": "read", "shard": name})
             else:
                 for ext, data in enc.files.items():
                     writer.add(f"{inputs[i]['key']}.{ext}", data)
