@@ -339,3 +339,76 @@ def mini_flight(flight_dir: Path, tmp: Path, n: int = 3) -> tuple[Path, Path]:
     save_camera(truth.rgb, tmp / "rgb_cam.json")
     save_camera(truth.thermal, tmp / "thermal_cam.json")
     return rgb, th
+
+
+# ---- shards/dataset work: an export that pauses mid-shard, hand-made tars
+class PausedDataset(torch.utils.data.Dataset):
+    """The same dataset (same plan); at one index it writes ``ready`` (its pid) and waits until ``go`` exists."""
+
+    def __init__(self, ds, at: int, ready: Path, go: Path):
+        self._ds, self._at, self._ready, self._go = ds, at, Path(ready), Path(go)
+
+    def __getattr__(self, name):
+        return getattr(self.__dict__["_ds"], name)
+
+    def __len__(self):
+        return len(self._ds)
+
+    def __getitem__(self, i):
+        if i == self._at:
+            import time
+
+            self._ready.write_text(str(os.getpid()))
+            deadline = time.monotonic() + 240
+            while not self._go.exists():
+                if time.monotonic() > deadline:
+                    raise RuntimeError("PausedDataset: nobody said go")
+                time.sleep(0.05)
+        return self._ds[i]
+
+
+def start_paused_export(data: Path, out: Path, ready: Path, go: Path, at: int = 4):
+    """A subprocess exporting ``six_samples`` (3 per shard) into ``out`` that pauses at sample ``at``.
+
+    Returns the ``Popen`` once it is paused (it holds the export's job lock then).
+    """
+    import subprocess
+    import sys
+    import time
+
+    code = f"""
+import sys
+sys.path.insert(0, {str(REPO)!r}); sys.path.insert(0, {str(Path(__file__).parent)!r})
+from pathlib import Path
+from helpers import PausedDataset, six_samples
+from rgbt.export import export_dataset
+ds = PausedDataset(six_samples(Path({str(data)!r})), at={at}, ready=Path({str(ready)!r}), go=Path({str(go)!r}))
+export_dataset(ds, {str(out)!r}, samples_per_shard=3, progress=False)
+"""
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not ready.exists():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise AssertionError(f"the paused export did not start: {proc.communicate()[1]}")
+        time.sleep(0.05)
+    return proc
+
+
+def make_tar(path: Path, members: dict[str, bytes]) -> Path:
+    """A tar file with the given members (name -> bytes), in that order."""
+    import io
+    import tarfile
+
+    with tarfile.open(path, "w") as tar:
+        for name, data in members.items():
+            info = tarfile.TarInfo(name)
+            info.size = len(data)
+            tar.addfile(info, io.BytesIO(data))
+    return path
+
+
+def folder_snapshot(out: Path) -> dict[str, tuple[int, int, str]]:
+    """(size, mtime_ns, sha256) of every file under ``out``, hidden ones included, by relative path."""
+    return {str(p.relative_to(out)): (p.stat().st_size, p.stat().st_mtime_ns, sha256_of(p))
+            for p in sorted(out.rglob("*")) if p.is_file()}

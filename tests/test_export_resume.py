@@ -95,8 +95,10 @@ export_dataset(InterruptedDataset(six_samples(Path({str(data)!r})), at=4, kill=T
     (tmp,) = [p for p in out.iterdir() if p.name.startswith(".shard-000001.tar.")]
     assert tmp.stat().st_size > 0  # it died while writing shard 1
     ds = six_samples(data)
+    assert [p.name for p in out.glob(".export-*.lock")] == [".export-0-of-1.lock"]  # the killed run's lock
     res = export_dataset(ds, out, samples_per_shard=3, resume=True, progress=False)
     assert res.shards_written == ["shard-000001.tar"] and not hidden_files(out)
+    assert len(res.notes) == 1 and "took over the stale lock .export-0-of-1.lock" in res.notes[0]
     assert [b["meta"]["index"] for b in iter_shards(out)] == list(range(6))
     with tarfile.open(out / "shard-000001.tar") as tar:
         assert len(tar.getnames()) == 3 * 3  # image.pth, valid.png, json per sample

@@ -61,9 +61,8 @@ def _load_tensor(data: bytes, where: str) -> Any:
     except pickle.UnpicklingError as e:
         m = _GLOBAL_RE.search(str(e))
         if m:
-            raise ShardError(f"{where}: refuses to unpickle code (the payload asks for {m.group(1)}); rgbt shards "
-                             "hold plain tensors, so this file was not written by rgbt: do not load it with "
-                             "weights_only=False") from None
+            raise ShardError(f"{where}: refuses to unpickle code (the payload asks for {m.group(1)}); rgbt "
+                             "shards hold plain tensors, so this member was not written by rgbt") from None
         raise ShardError(f"{where}: not a tensor written by torch.save (refused by the weights-only "
                          "unpickler)") from None
     except Exception as e:  # noqa: BLE001 - torch.load raises many kinds on garbage (zip, EOF, runtime errors)
