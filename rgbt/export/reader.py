@@ -30,6 +30,7 @@ from rgbt.export.plan import _SHARD_RE
 __all__ = ["decode_sample", "iter_shards", "load_shard", "shard_paths"]
 
 _GLOBAL_RE = re.compile(r"GLOBAL ([\w.]+)")
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def shard_paths(source: str | Path | Iterable[str | Path]) -> list[Path]:
@@ -69,14 +70,24 @@ def _load_tensor(data: bytes, where: str) -> Any:
         raise ShardError(f"{where}: not a tensor written by torch.save ({type(e).__name__}: {str(e)[:120]})") from None
 
 
-def _decode_png(data: Any, where: str) -> np.ndarray:
-    arr = None
-    if isinstance(data, (bytes, bytearray, memoryview)):
-        arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    elif isinstance(data, np.ndarray):
+def _decode_png(data: Any, where: str, size: tuple[int, int]) -> np.ndarray:
+    """A PNG member of the (w, h) ``size`` of the sample's image; its header is checked before decoding."""
+    if isinstance(data, np.ndarray):  # already decoded (webdataset)
         arr = data
-    if arr is None:
-        raise ShardError(f"{where}: cannot decode it as a PNG image")
+    else:
+        if not isinstance(data, (bytes, bytearray, memoryview)) or bytes(data[:8]) != _PNG_MAGIC or len(data) < 24:
+            raise ShardError(f"{where}: cannot decode it as a PNG image (no PNG header)")
+        claimed = (int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big"))
+        if claimed != size:
+            raise ShardError(f"{where}: a {claimed[0]}x{claimed[1]} PNG for a {size[0]}x{size[1]} image")
+        try:
+            arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        except cv2.error:
+            arr = None
+        if arr is None:
+            raise ShardError(f"{where}: cannot decode it as a PNG image (corrupt)")
+    if arr.shape[:2] != (size[1], size[0]):
+        raise ShardError(f"{where}: a {arr.shape[1]}x{arr.shape[0]} mask for a {size[0]}x{size[1]} image")
     return arr
 
 
@@ -105,12 +116,15 @@ def _decode(files: dict[str, Any], members: dict[str, str] | None) -> dict[str, 
         image = image["image"]
     if not isinstance(image, torch.Tensor):
         raise ShardError(f"{where}: holds a {type(image).__name__}, not an image tensor")
+    if image.dim() != 3:
+        raise ShardError(f"{where}: holds a tensor of shape {tuple(image.shape)}, not a (C, H, W) image")
     out["image"] = image.to(torch.float32)
+    size = (image.shape[2], image.shape[1])
     if files.get("valid.png") is not None:
-        v = _decode_png(files["valid.png"], _where(files, members, "valid.png"))
+        v = _decode_png(files["valid.png"], _where(files, members, "valid.png"), size)
         out["valid"] = torch.from_numpy(v > 0)[None]
     if files.get("mask.png") is not None:
-        out["mask"] = torch.from_numpy(_decode_png(files["mask.png"], _where(files, members, "mask.png"))
+        out["mask"] = torch.from_numpy(_decode_png(files["mask.png"], _where(files, members, "mask.png"), size)
                                        .astype(np.int64))
     out["meta"] = _decode_meta(files.get("json"), _where(files, members, "json"))
     return out
