@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from helpers import REPO, export_data, export_source, hidden_files
 
 from rgbt.cli import main
+from rgbt.dataset import RGBTDataset
 from rgbt.export import iter_shards, load_shard, read_manifest
 
 
@@ -69,3 +72,48 @@ def test_manifest_csv_with_missing_twin(data, tmp_path):
     assert skip["thermal"].endswith("missing.png") and "missing.png" in skip["reason"]
     assert [b["meta"]["distance_m"] for b in iter_shards(out)] == [25.0, 26.0, 27.0]
 
+
+
+def test_cli_keeps_going_past_a_corrupt_image_a_missing_twin_and_an_unreadable_mask(data, tmp_path, capsys):
+    """Five RGB images: 000 good, 001 corrupt (bytes of noise), 002 with a mask that is not an image,
+    003 good, 005 without a thermal twin. Each bad file is named with its reason on stderr and in the
+    manifest, the good samples are exported unchanged, and the exit code is 3."""
+    src = tmp_path / "src"
+    for sub in ("rgb", "thermal", "masks"):
+        (src / sub).mkdir(parents=True)
+    pairs = {"scene_000": 0, "scene_001": 1, "scene_002": 2, "scene_003": 0}
+    for name, i in pairs.items():
+        shutil.copy(data / f"clean/rgb/scene_{i:03d}.jpg", src / f"rgb/{name}.jpg")
+        shutil.copy(data / f"clean/thermal/scene_{i:03d}.png", src / f"thermal/{name}.png")
+        shutil.copy(data / f"clean/masks/scene_{i:03d}.png", src / f"masks/{name}.png")
+    (src / "rgb/scene_001.jpg").write_bytes(np.random.default_rng(0).integers(0, 256, 5000, np.uint8).tobytes())
+    (src / "masks/scene_002.png").write_bytes(b"\x89PNG\r\n\x1a\n but the rest is gone")
+    shutil.copy(data / "clean/rgb/scene_001.jpg", src / "rgb/scene_005.jpg")  # no thermal twin
+    out = tmp_path / "out"
+    rc = main(["export", "--rgb", str(src / "rgb"), "--thermal", str(src / "thermal"), "--masks", str(src / "masks"),
+               "--calibration", str(data / "calibration.json"), "--distance-m", "30", "--out", str(out),
+               "--samples-per-shard", "2", "--quiet"])
+    assert rc == 3
+    err = capsys.readouterr().err
+    assert "skipped 3 input(s)" in err and "Traceback" not in err
+    lines = {Path(line.split(": ", 1)[0].strip()).name: line for line in err.splitlines() if line.startswith("  ")}
+    assert set(lines) == {"scene_001.jpg", "scene_002.png", "scene_005.jpg"}
+    assert "cannot decode" in lines["scene_001.jpg"] and "twin" in lines["scene_005.jpg"]
+    m = read_manifest(out)
+    assert m["num_inputs"] == 4 and m["num_samples"] == 2 and m["num_skipped"] == 3 and m["complete"]
+    by_file = {Path(s["path"]).name: s for s in m["skipped"]}
+    assert set(by_file) == {"scene_001.jpg", "scene_002.png", "scene_005.jpg"}
+    assert by_file["scene_001.jpg"]["stage"] == "read" and "scene_001.jpg" in by_file["scene_001.jpg"]["reason"]
+    assert by_file["scene_001.jpg"]["index"] == 1 and by_file["scene_001.jpg"]["shard"] == "shard-000000.tar"
+    mask_skip = by_file["scene_002.png"]
+    assert mask_skip["stage"] == "read" and mask_skip["path"] == mask_skip["mask"] and "scene_002.png" in \
+        mask_skip["reason"] and mask_skip["index"] == 2
+    assert by_file["scene_005.jpg"]["stage"] == "pairing"
+    assert [(s["index"], Path(s["rgb"]).name) for s in m["samples"]] == [(0, "scene_000.jpg"), (3, "scene_003.jpg")]
+    assert [s["samples"] for s in m["shards"]] == [1, 1]
+    with pytest.warns(UserWarning, match="no thermal twin"):
+        ds = RGBTDataset.from_folders(src / "rgb", src / "thermal", calibration=data / "calibration.json",
+                                      distance_m=30.0, masks_dir=src / "masks")
+    for back, i in zip(iter_shards(out), (0, 3), strict=True):
+        ref = ds[i]
+        assert torch.equal(back["image"], ref["image"]) and torch.equal(back["mask"], ref["mask"])
