@@ -4,7 +4,8 @@
     python scripts/build_dataset.py --rgb DIR --thermal DIR --calibration FILE --distance-m 30 --out DIR
 
 Exit code 0 when every input was exported, 3 when some were skipped (listed in OUT/manifest.json),
-2 for a user error (message on stderr).
+2 for a user error (message on stderr; also when another export is writing the same shards into OUT),
+130 when interrupted (``--resume`` then writes the rest). Check the shards later with ``rgbt verify OUT``.
 """
 
 from __future__ import annotations

@@ -293,7 +293,8 @@ def test_pickles_small_and_workers_match(folder):
     ds[0]  # build this process's grids: they must not travel to workers
     assert len(pickle.dumps(ds)) < 20_000
     ref = [ds[i] for i in range(len(ds))]
-    loader = DataLoader(ds, batch_size=2, num_workers=2, timeout=120)
+    # spawn: OpenCV ran in this process first, and a forked worker can hang on its thread pool's locks
+    loader = DataLoader(ds, batch_size=2, num_workers=2, timeout=120, multiprocessing_context="spawn")
     got = list(loader)
     assert len(got) == 2
     for b, batch in enumerate(got):
@@ -329,7 +330,8 @@ def test_worker_memory_stays_flat(folder):
     base = [RGBTPair(folder / f"rgb/{i:04d}.jpg", folder / f"thermal/{i:04d}.png", folder / f"masks/{i:04d}.png")
             for i in range(N_PAIRS)]
     ds = RGBTDataset(base * 100, folder / "calibration.json", distance_m=30.0)
-    loader = DataLoader(ds, batch_size=4, num_workers=2, persistent_workers=True, timeout=120)
+    loader = DataLoader(ds, batch_size=4, num_workers=2, persistent_workers=True, timeout=120,
+                        multiprocessing_context="spawn")  # see test_pickles_small_and_workers_match
     it = iter(loader)
     t0 = time.perf_counter()
     for _ in range(25):
