@@ -72,6 +72,7 @@ _EXPORTS = {
     "default_eval_transforms": "transforms",
     "export_dataset": "export",
     "read_export_manifest": "export",
+    "verify_export": "export",
     "ExportError": "export",
     "iter_shards": "export",
     "load_shard": "export",
