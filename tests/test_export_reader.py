@@ -1,11 +1,17 @@
-"""Reading an export back: plain tarfile, webdataset, ``iter_shards``; float16 images."""
+"""Reading an export back: plain tarfile, webdataset, ``iter_shards``; float16 images.
+
+Format 2 (this work): the members are ``rgb.npy`` + ``thermal.npy`` (were ``image.pth``); the exact-equality
+read-back runs on a ``dtype="float32"`` export, the lossless one, as it ran on v1's float32 default.
+"""
 
 from __future__ import annotations
 
+import io
 import json
 import tarfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from helpers import export_data, export_source
@@ -28,7 +34,7 @@ def data(tmp_path_factory) -> Path:
 
 def test_read_back_with_tarfile_webdataset_and_iter_shards(data, tmp_path):
     ds = export_source(data, masks_dir=data / "clean/masks")
-    res = export_dataset(ds, tmp_path / "out", samples_per_shard=2, progress=False)
+    res = export_dataset(ds, tmp_path / "out", samples_per_shard=2, dtype="float32", progress=False)
     assert res.exit_code == 0 and res.samples_written == 3 and res.shards_written == ["shard-000000.tar",
                                                                                       "shard-000001.tar"]
     ref = [ds[i] for i in range(3)]
@@ -36,9 +42,11 @@ def test_read_back_with_tarfile_webdataset_and_iter_shards(data, tmp_path):
     with tarfile.open(tmp_path / "out/shard-000000.tar") as tar:
         names = tar.getnames()
         key = names[0].split(".")[0]
-        assert {n.split(".", 1)[1] for n in names if n.startswith(key + ".")} == {"image.pth", "valid.png",
-                                                                                  "mask.png", "json"}
-        image = torch.load(tar.extractfile(f"{key}.image.pth"), weights_only=True)
+        assert {n.split(".", 1)[1] for n in names if n.startswith(key + ".")} == {"rgb.npy", "thermal.npy",
+                                                                                  "valid.png", "mask.png", "json"}
+        rgb = np.load(io.BytesIO(tar.extractfile(f"{key}.rgb.npy").read()), allow_pickle=False)
+        thermal = np.load(io.BytesIO(tar.extractfile(f"{key}.thermal.npy").read()), allow_pickle=False)
+        image = torch.from_numpy(np.concatenate([rgb, thermal[None]]))
         meta = json.load(tar.extractfile(f"{key}.json"))
     assert torch.equal(image, ref[0]["image"]) and meta["rgb_path"] == ref[0]["meta"]["rgb_path"]
     # our reader
@@ -58,7 +66,8 @@ def test_read_back_with_tarfile_webdataset_and_iter_shards(data, tmp_path):
     for g, r in zip(got, ref, strict=True):
         assert torch.equal(g["image"], r["image"]) and torch.equal(g["mask"], r["mask"])
     auto = next(iter(wds.WebDataset(urls, shardshuffle=False).decode()))
-    assert torch.equal(auto["image.pth"], ref[0]["image"]) and auto["json"]["index"] == 0
+    auto_image = torch.from_numpy(np.concatenate([auto["rgb.npy"], auto["thermal.npy"][None]]))
+    assert torch.equal(auto_image, ref[0]["image"]) and auto["json"]["index"] == 0
     assert torch.equal(decode_sample(auto)["valid"], ref[0]["valid"])
 
 

@@ -40,7 +40,7 @@ BOMB = PNG[:16] + (60000).to_bytes(4, "big") * 2 + PNG[24:]
 
 
 @pytest.mark.parametrize(("members", "member", "problem"), [
-    ({"a.json": b"{}"}, "a.image.pth", r"missing \(sample 'a' has json\)"),
+    ({"a.json": b"{}"}, "a.rgb.npy", r"missing \(sample 'a' has json\)"),
     ({"sub/a.image.pth": b"not a tensor", "sub/a.json": b"{}"}, "sub/a.image.pth", "not a tensor written by torch"),
     ({"a.image.pth": _tensor_bytes([1, 2]), "a.json": b"{}"}, "a.image.pth", "holds a list, not an image tensor"),
     ({"a.image.pth": _tensor_bytes(torch.zeros(2, 3)), "a.json": b"{}"}, "a.image.pth",
@@ -93,7 +93,7 @@ def test_broken_tar_files_are_named(data, tmp_path):
 
 
 def test_decode_sample_names_the_url_or_the_key():
-    with pytest.raises(ShardError, match=r"^sample 'k': member 'k\.image\.pth': missing"):
+    with pytest.raises(ShardError, match=r"^sample 'k': member 'k\.rgb\.npy': missing"):
         decode_sample({"__key__": "k", "json": b"{}"})
     with pytest.raises(ShardError, match=r"^s3://b/shard-7\.tar: member 'k\.json': not valid JSON"):
         decode_sample({"__key__": "k", "__url__": "s3://b/shard-7.tar", "image.pth": IMAGE, "json": b"{"})

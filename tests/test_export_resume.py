@@ -101,5 +101,5 @@ export_dataset(InterruptedDataset(six_samples(Path({str(data)!r})), at=4, kill=T
     assert len(res.notes) == 1 and "took over the stale lock .export-0-of-1.lock" in res.notes[0]
     assert [b["meta"]["index"] for b in iter_shards(out)] == list(range(6))
     with tarfile.open(out / "shard-000001.tar") as tar:
-        assert len(tar.getnames()) == 3 * 3  # image.pth, valid.png, json per sample
+        assert len(tar.getnames()) == 3 * 4  # rgb.npy, thermal.npy, valid.png, json per sample (v1: image.pth)
 

@@ -8,17 +8,26 @@ from pathlib import Path
 
 from rgbt.errors import ExportError
 from rgbt.export import dataset_for_export, export_dataset
+from rgbt.export.distributed import ENGINES
+from rgbt.export.encode import IMAGE_DTYPES
+from rgbt.export.layouts import LAYOUTS, export_layout, parse_split
+from rgbt.export.urls import local_path
+
+
+def _path(text: str) -> Path:
+    """A path argument: a local path or a ``file://`` URL (``rgbt.export.urls.local_path``)."""
+    return local_path(text, "a path")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The export options (shared with ``scripts/build_dataset.py``)."""
     src = p.add_argument_group("inputs")
-    src.add_argument("--rgb", type=Path, help="folder of RGB images (paired with --thermal by file name)")
-    src.add_argument("--thermal", type=Path, help="folder of thermal images")
-    src.add_argument("--masks", type=Path, help="folder of label masks named like the pairs (optional)")
-    src.add_argument("--manifest", type=Path,
+    src.add_argument("--rgb", type=_path, help="folder of RGB images (paired with --thermal by file name)")
+    src.add_argument("--thermal", type=_path, help="folder of thermal images")
+    src.add_argument("--masks", type=_path, help="folder of label masks named like the pairs (optional)")
+    src.add_argument("--manifest", type=_path,
                      help="CSV with columns rgb, thermal[, mask][, distance_m] instead of the folders")
-    src.add_argument("--calibration", type=Path, required=True, help="calibration JSON from `rgbt calibrate`")
+    src.add_argument("--calibration", type=_path, required=True, help="calibration JSON from `rgbt calibrate`")
     src.add_argument("--distance-m", type=float, default=None,
                      help="plane distance for the homography in metres (default: the calibration's)")
     src.add_argument("--thermal-range", type=float, nargs=2, metavar=("LO", "HI"), default=None,
@@ -28,10 +37,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src.add_argument("--ignore-index", type=int, default=255,
                      help="mask label of pixels outside the valid region, 0..65535 (default 255)")
     out = p.add_argument_group("output")
-    out.add_argument("--out", type=Path, required=True, help="output folder for the shards and manifest.json")
+    out.add_argument("--out", type=_path, required=True, help="output folder for the shards and manifest.json")
     out.add_argument("--samples-per-shard", type=int, default=100, help="samples per tar shard (default 100)")
-    out.add_argument("--image-dtype", choices=("float32", "float16"), default="float32",
-                     help="dtype of the stored image tensors (default float32, lossless)")
+    out.add_argument("--format", choices=LAYOUTS, default="webdataset",
+                     help="webdataset: tar shards + manifest (default); mfnet: images/ (4-channel R, G, B, T PNGs), "
+                     "labels/, train.txt/val.txt/test.txt as MFNet and RTFNet read them; cmx: RGB/, ModalX/, "
+                     "Label/, train.txt/test.txt as CMX and Sigma read them")
+    out.add_argument("--dtype", "--image-dtype", dest="dtype", choices=IMAGE_DTYPES, default="compact",
+                     help="shards: compact (default: RGB 8-bit, thermal at its source precision, 8/16-bit or "
+                     "float32), float32 (lossless floats) or float16; --image-dtype is the old name")
+    out.add_argument("--split", default=None, metavar="NAME=FRACTION,...",
+                     help="mfnet/cmx: the fractions of samples in each list, e.g. train=0.8,val=0.1,test=0.1 "
+                     "(default: that for mfnet, train=0.9,test=0.1 for cmx)")
+    out.add_argument("--seed", type=int, default=0, help="mfnet/cmx: seed of the split assignment (default 0)")
+    out.add_argument("--engine", choices=ENGINES, default="local",
+                     help="local (default: this process and --workers) or ray: one Ray task per shard on a Ray "
+                     "cluster (pip install 'rgbt[ray]'; the same shards, byte for byte)")
+    out.add_argument("--ray-address", default=None,
+                     help="with --engine ray: the cluster to join (auto, HOST:6379, ray://HOST:10001; default: "
+                     "RAY_ADDRESS or the running cluster, else a local one)")
     out.add_argument("--num-shards", type=int, default=1,
                      help="split the work into this many independent jobs (default 1)")
     out.add_argument("--shard-index", type=int, default=0,
@@ -51,7 +75,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "export",
         help="write registered RGBT samples as WebDataset tar shards with a manifest",
         description="Warp every RGB/thermal pair into the thermal camera's undistorted frame and write "
-        "WebDataset tar shards (KEY.image.pth, KEY.valid.png, KEY.mask.png, KEY.json) and OUT/manifest.json. "
+        "WebDataset tar shards (KEY.rgb.npy, KEY.thermal.npy, KEY.valid.png, KEY.mask.png, KEY.json; no pickles) "
+        "and OUT/manifest.json, or with --format mfnet|cmx the folders those model repos read. "
         "Unreadable images and files without a twin are skipped and listed in the manifest; the exit "
         "code is then 3 (0 when nothing was skipped). Exit code 2 for an error (bad settings, an existing "
         "export in --out, or another export writing the same shards there: the message names its pid). "
@@ -72,11 +97,13 @@ def run(args: argparse.Namespace) -> int:
     if len(dataset) == 0:
         where = args.manifest if args.manifest is not None else f"{args.rgb} and {args.thermal}"
         raise ExportError(f"{where}: no RGB/thermal pairs to export ({len(skipped_inputs)} unpaired file(s))")
+    if args.format != "webdataset":
+        return _run_layout(args, dataset, skipped_inputs)
     result = export_dataset(
         dataset, args.out, samples_per_shard=args.samples_per_shard, num_shards=args.num_shards,
         shard_index=args.shard_index, workers=args.workers, resume=args.resume, overwrite=args.overwrite,
-        image_dtype=args.image_dtype, skipped_inputs=skipped_inputs, calibration_source=args.calibration,
-        progress=not args.quiet)
+        dtype=args.dtype, skipped_inputs=skipped_inputs, calibration_source=args.calibration,
+        progress=not args.quiet, engine=args.engine, ray_address=args.ray_address)
 
     written = len(result.shards_written)
     mb = result.bytes_written / 1e6
@@ -87,11 +114,29 @@ def run(args: argparse.Namespace) -> int:
     print(f"manifest: {result.manifest} ({state})")
     for note in result.notes:
         print(f"note: {note}", file=sys.stderr)
-    if result.skipped:
-        print(f"skipped {len(result.skipped)} input(s) (listed in the manifest):", file=sys.stderr)
-        for s in result.skipped[:10]:
+    _print_skipped(result.skipped)
+    return result.exit_code
+
+
+def _run_layout(args: argparse.Namespace, dataset, skipped_inputs) -> int:
+    """``--format mfnet|cmx``: the folder layout of those model repos."""
+    if args.engine != "local" or args.num_shards != 1 or args.resume:
+        raise ExportError(f"--format {args.format} writes one folder in this process: --engine ray, --num-shards "
+                          "and --resume are for the webdataset shards")
+    split = parse_split(args.split) if args.split is not None else None
+    result = export_layout(dataset, args.out, format=args.format, split=split, seed=args.seed,
+                           overwrite=args.overwrite, skipped_inputs=skipped_inputs, progress=not args.quiet)
+    counts = ", ".join(f"{name} {len(keys)}" for name, keys in result.splits.items())
+    print(f"{result.out_dir}: wrote {result.samples_written} sample(s) as {args.format} ({counts})")
+    _print_skipped(result.skipped)
+    return result.exit_code
+
+
+def _print_skipped(skipped: list) -> None:
+    if skipped:
+        print(f"skipped {len(skipped)} input(s) (listed in the manifest):", file=sys.stderr)
+        for s in skipped[:10]:
             what = s.get("path") or s.get("rgb") or s.get("thermal") or f"sample {s.get('index')}"
             print(f"  {what}: {s['reason']}", file=sys.stderr)
-        if len(result.skipped) > 10:
-            print(f"  ... and {len(result.skipped) - 10} more", file=sys.stderr)
-    return result.exit_code
+        if len(skipped) > 10:
+            print(f"  ... and {len(skipped) - 10} more", file=sys.stderr)

@@ -2,9 +2,11 @@
 
 Layout of an export folder::
 
-    OUT/shard-000000.tar     WebDataset shards; per sample KEY.image.pth (torch.save of the float32
-    OUT/shard-000001.tar     (4, H, W) R, G, B, T tensor), KEY.valid.png (0/255), KEY.mask.png (labels,
-    ...                      8- or 16-bit, only with masks) and KEY.json (the sample's meta)
+    OUT/shard-000000.tar     WebDataset shards (format 2); per sample KEY.rgb.npy (3, H, W) and
+    OUT/shard-000001.tar     KEY.thermal.npy (H, W) (plain .npy, no pickle: 8-bit RGB and thermal at its
+    ...                      source precision by default), KEY.valid.png (0/255), KEY.mask.png (labels,
+                             8- or 16-bit, only with masks) and KEY.json (the sample's meta, with
+                             "encoding": value = (stored - offset) / divisor gives the dataset's floats)
     OUT/manifest.json        samples, shards (size, sha256), calibration, settings, skipped inputs
     OUT/calibration.json     a copy of the calibration the samples were warped with
     OUT/index/plan.json      what the export is (inputs, settings); identical for every job
@@ -25,6 +27,11 @@ verify=True)`` refuses to read one, and ``verify_export`` (``rgbt verify OUT``) 
 While a job runs it holds a lock file in the folder (``rgbt.export.lock``): the same job started
 twice is refused with ``ExportLockedError`` and leaves the first untouched.
 
+Format 1 shards (``KEY.image.pth``, a torch pickle) are still read, with the weights-only unpickler. The
+same plan runs on a Ray cluster with ``engine="ray"`` (``distributed``: one task per shard, the same bytes),
+and ``shard_pipeline`` (``training``) reads shards for training on many nodes; ``export_layout``
+(``layouts``) writes the MFNet / RTFNet and CMX / Sigma folder layouts instead of shards.
+
 Inputs that cannot be read (corrupt or missing files, a twin that does not exist) are skipped and
 named, with the reason, in the shard records and in ``manifest.json``; the export goes on.
 
@@ -32,15 +39,22 @@ Modules: ``plan`` (the plan, which shards a job writes), ``inputs`` (the dataset
 ``encode`` (a sample's files), ``writer`` (atomic shard and file writes, the manifest lock), ``lock`` (the
 job lock: one export at a time per set of shards), ``folder`` (what a folder holds), ``manifest`` (the JSON
 export manifest), ``reader`` (reading back, ``verify=True``), ``verify`` (a folder against its manifest),
-``run`` (``export_dataset``).
+``run`` (``export_dataset``), ``shard`` (one shard and its record, on any engine), ``distributed`` (the
+Ray engine), ``urls`` (paths and ``file://`` URLs), ``training`` (``shard_pipeline``), ``layouts``
+(``export_layout``).
 """
 
 from rgbt.errors import ExportError
+from rgbt.export.distributed import ENGINES
+from rgbt.export.encode import FORMAT_VERSION, IMAGE_DTYPES
 from rgbt.export.inputs import dataset_for_export
+from rgbt.export.layouts import LAYOUTS, LayoutResult, assign_splits, export_layout, parse_split
 from rgbt.export.manifest import read_export_manifest, read_manifest, write_manifest
 from rgbt.export.plan import EXPORT_SCHEMA, shards_of_job
 from rgbt.export.reader import decode_sample, iter_shards, load_shard, shard_paths
 from rgbt.export.run import ExportResult, export_dataset
+from rgbt.export.training import shard_pipeline, shard_urls, to_training_sample
+from rgbt.export.urls import local_path
 from rgbt.export.verify import VerifyResult, verify_export
 
 __all__ = [
@@ -59,4 +73,16 @@ __all__ = [
     "shards_of_job",
     "verify_export",
     "VerifyResult",
+    "ENGINES",
+    "FORMAT_VERSION",
+    "IMAGE_DTYPES",
+    "LAYOUTS",
+    "LayoutResult",
+    "assign_splits",
+    "export_layout",
+    "parse_split",
+    "shard_pipeline",
+    "shard_urls",
+    "to_training_sample",
+    "local_path",
 ]

@@ -1,4 +1,11 @@
-"""One sample as the files of a WebDataset shard: ``image.pth``, ``valid.png``, ``mask.png``, ``json``.
+"""One sample as the files of a WebDataset shard (format 2): ``rgb.npy``, ``thermal.npy``, ``valid.png``,
+``mask.png``, ``json``.
+
+Arrays are plain ``.npy`` files (no pickle: every reader opens them with ``allow_pickle=False``). With
+``dtype="compact"`` (the default) RGB is stored as 8-bit and the thermal channel at its source precision
+(8- or 16-bit counts, float32 for float or palette sources); ``"float32"`` / ``"float16"`` store both as
+floats. Each sample's ``json`` says how to get the dataset's float values back (``meta["encoding"]``):
+``value = (stored - offset) / divisor`` in float32, per member.
 
 ``_Encoder`` reads and encodes samples in DataLoader workers; a sample that cannot be read comes back as
 a reason, so the export skips it and names it instead of stopping.
@@ -17,9 +24,12 @@ import torch
 
 from rgbt.export.plan import _dumps
 
-__all__: list[str] = []
+__all__ = ["FORMAT_VERSION", "IMAGE_DTYPES"]
 
-_IMAGE_DTYPES = {"float32": torch.float32, "float16": torch.float16}
+FORMAT_VERSION = 2  # 1: KEY.image.pth (torch.save of the float image); 2: KEY.rgb.npy + KEY.thermal.npy
+IMAGE_DTYPES = ("compact", "float32", "float16")
+_FLOATS = {"float32": np.float32, "float16": np.float16}
+_COUNTS = {"uint8": (np.uint8, 255), "uint16": (np.uint16, 65535)}
 
 
 def _png(arr: np.ndarray, what: str) -> bytes:
@@ -27,6 +37,13 @@ def _png(arr: np.ndarray, what: str) -> bytes:
     if not ok:
         raise ValueError(f"cannot encode the {what} as PNG")
     return buf.tobytes()
+
+
+def _npy(arr: np.ndarray) -> bytes:
+    """An array as ``.npy`` bytes (format 1.0, no pickle): the same array always gives the same bytes."""
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, np.ascontiguousarray(arr), version=(1, 0), allow_pickle=False)
+    return buf.getvalue()
 
 
 def _encode_mask(mask: torch.Tensor) -> bytes:
@@ -43,27 +60,69 @@ def _encode_mask(mask: torch.Tensor) -> bytes:
     return _png(m.numpy().astype(np.uint8 if hi <= 255 else np.uint16), "mask")
 
 
-def _encode_sample(sample: dict[str, Any], key: str, image_dtype: torch.dtype) -> dict[str, bytes]:
+def _float_member(x: torch.Tensor, dtype: str) -> tuple[np.ndarray, dict[str, Any]]:
+    return x.numpy().astype(_FLOATS[dtype]), {"dtype": dtype, "offset": 0.0, "divisor": 1.0}
+
+
+def _rgb_member(rgb: torch.Tensor, dtype: str) -> tuple[np.ndarray, dict[str, Any]]:
+    """The colour channels (C, H, W): 8-bit ``round(255 x)`` when compact and in [0, 1], else floats."""
+    if dtype == "compact":
+        if rgb.numel() == 0 or (float(rgb.min()) >= 0.0 and float(rgb.max()) <= 1.0):
+            q = (rgb * 255.0).round_().clamp_(0, 255).to(torch.uint8)
+            return q.numpy(), {"dtype": "uint8", "offset": 0.0, "divisor": 255.0}
+        dtype = "float32"  # not an 8-bit picture: keep it exact
+    return _float_member(rgb, dtype)
+
+
+def _thermal_member(t: torch.Tensor, meta: dict[str, Any], dtype: str) -> tuple[np.ndarray, dict[str, Any]]:
+    """The thermal channel (H, W) back in source counts when compact and the source held integers, else floats.
+
+    The dataset scaled counts ``c`` as ``(c - lo) / (hi - lo)`` (``meta["thermal_range"]``); the stored
+    value is ``round(t (hi - lo) + lo)``, so decoding with the same float32 operations gives the dataset's
+    value wherever that is a source count (and within half a count elsewhere: the warp interpolates).
+    """
+    if dtype == "compact":
+        src = str(meta.get("thermal_dtype", ""))
+        rng = meta.get("thermal_range")
+        if src in _COUNTS and rng is not None and len(rng) == 2:
+            np_dtype, top = _COUNTS[src]
+            lo, hi = float(rng[0]), float(rng[1])
+            counts = np.rint(t.numpy().astype(np.float64) * (hi - lo) + lo)
+            if counts.size == 0 or (counts.min() >= 0 and counts.max() <= top):
+                return counts.astype(np_dtype), {"dtype": src, "offset": lo, "divisor": hi - lo}
+        dtype = "float32"  # float or palette source, or counts that do not fit: keep it exact
+    return _float_member(t, dtype)
+
+
+def _encode_sample(sample: dict[str, Any], key: str, dtype: str) -> dict[str, bytes]:
     """The shard files of one sample dict (``"image"`` (C, H, W), optional ``"valid"``, ``"mask"``, ``"meta"``)."""
+    return _encode(sample, key, dtype)[0]
+
+
+def _encode(sample: dict[str, Any], key: str, dtype: str) -> tuple[dict[str, bytes], dict[str, Any]]:
+    """The shard files of one sample and its ``encoding`` (how to get the float values back)."""
     image = sample["image"]
-    if not isinstance(image, torch.Tensor) or image.dim() != 3:
-        raise ValueError(f"sample image must be a (C, H, W) tensor, got {type(image).__name__}")
-    buf = io.BytesIO()
-    # clone: torch.save writes the whole storage, and a view may sit on a bigger one
-    torch.save(image.detach().to("cpu", image_dtype).contiguous().clone(), buf)
-    files = {"image.pth": buf.getvalue()}
+    if not isinstance(image, torch.Tensor) or image.dim() != 3 or image.shape[0] < 2:
+        raise ValueError(f"sample image must be a (C, H, W) tensor with C >= 2, got {type(image).__name__} "
+                         f"{tuple(getattr(image, 'shape', ()))}")
+    image = image.detach().to("cpu", torch.float32)
+    meta = dict(sample.get("meta") or {})
+    rgb, rgb_enc = _rgb_member(image[:-1], dtype)
+    thermal, th_enc = _thermal_member(image[-1], meta, dtype)
+    files = {"rgb.npy": _npy(rgb), "thermal.npy": _npy(thermal)}
     valid = sample.get("valid")
     if valid is not None:
         v = valid.detach().to("cpu", torch.bool).reshape(image.shape[-2:]).numpy()
         files["valid.png"] = _png(v.astype(np.uint8) * 255, "valid mask")
     if sample.get("mask") is not None:
         files["mask.png"] = _encode_mask(sample["mask"])
-    meta = dict(sample.get("meta") or {})
     meta["key"] = key
     meta["image_shape"] = list(image.shape)
-    meta["image_dtype"] = str(image_dtype).replace("torch.", "")
+    meta["image_dtype"] = dtype
+    meta["format_version"] = FORMAT_VERSION
+    meta["encoding"] = {"rgb": rgb_enc, "thermal": th_enc}
     files["json"] = _dumps(meta)
-    return files
+    return files, meta["encoding"]
 
 
 @dataclass
@@ -71,15 +130,16 @@ class _Encoded:
     index: int
     files: dict[str, bytes] | None = None
     reason: str = ""
+    encoding: dict[str, Any] | None = None
 
 
 class _Encoder(torch.utils.data.Dataset):
     """Reads and encodes samples (in DataLoader workers); a sample that cannot be read comes back as a reason."""
 
-    def __init__(self, dataset: Any, keys: Sequence[str], image_dtype: torch.dtype) -> None:
+    def __init__(self, dataset: Any, keys: Sequence[str], dtype: str) -> None:
         self.dataset = dataset
         self.keys = list(keys)
-        self.image_dtype = image_dtype
+        self.dtype = dtype
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -89,4 +149,5 @@ class _Encoder(torch.utils.data.Dataset):
             sample = self.dataset[i]
         except (OSError, ValueError) as e:  # ImageReadError, missing files, bad sizes: skip and name it
             return _Encoded(i, reason=str(e) or type(e).__name__)
-        return _Encoded(i, _encode_sample(sample, self.keys[i], self.image_dtype))
+        files, encoding = _encode(sample, self.keys[i], self.dtype)
+        return _Encoded(i, files, encoding=encoding)

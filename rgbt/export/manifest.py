@@ -33,6 +33,7 @@ def write_manifest(out_dir: str | Path) -> dict[str, Any]:
         records, _, _ = _existing(out)
         inputs = plan["inputs"]
         shards, samples, skipped, missing = [], [], [], []
+        encodings: dict[str, Any] = {}
         for k in range(plan["total_shards"]):
             rec = records.get(k)
             if not _finished(out, k, rec, plan["plan_hash"]):
@@ -46,7 +47,10 @@ def write_manifest(out_dir: str | Path) -> dict[str, Any]:
                 samples.append({**{x: src[x] for x in ("rgb", "thermal", "mask", "distance_m") if x in src},
                                 "key": s["key"], "index": s["index"], "shard": rec["shard"]})
             skipped.extend(rec["skipped"])
+            for e in rec.get("encodings", []):
+                encodings.setdefault(json.dumps(e, sort_keys=True), e)
         settings = plan["settings"]
+        version = int(settings.get("format_version", 1))
         src = _read_text(out / "index" / "calibration_source.txt")
         manifest = {
             "schema": EXPORT_SCHEMA,
@@ -59,10 +63,10 @@ def write_manifest(out_dir: str | Path) -> dict[str, Any]:
             "samples_per_shard": settings["samples_per_shard"],
             "shard_pattern": (f"shard-{{{0:06d}..{plan['total_shards'] - 1:06d}}}.tar"
                               if plan["total_shards"] else None),
-            "files": {"image.pth": f"torch.save of the {settings['image_dtype']} (4, H, W) tensor R, G, B, T",
-                      "valid.png": "uint8, 255 where both cameras see the pixel",
-                      "mask.png": "integer labels (8- or 16-bit), ignore_index where not valid (with masks only)",
-                      "json": "the sample's meta"},
+            "format_version": version,
+            "files": _files(version, settings["image_dtype"]),
+            "encoding": ({"dtype": settings["image_dtype"], "decode": _DECODE,
+                          "used": [encodings[k] for k in sorted(encodings)]} if version >= 2 else None),
             "calibration": {"hash": settings.get("calibration_hash"),
                             "file": "calibration.json" if (out / "calibration.json").exists() else None,
                             "source": src},
@@ -74,6 +78,23 @@ def write_manifest(out_dir: str | Path) -> dict[str, Any]:
         }
         _atomic_write(out / "manifest.json", json.dumps(jsonable(manifest), indent=1).encode())
     return manifest
+
+
+_DECODE = ("value = (stored - offset) / divisor in float32, per member, with the sample json's "
+           "encoding.rgb / encoding.thermal (listed under 'used'): the RGBTDataset tensor's values")
+
+
+def _files(version: int, dtype: str) -> dict[str, str]:
+    """What each member of a sample is, for the manifest's readers."""
+    common = {"valid.png": "uint8, 255 where both cameras see the pixel",
+              "mask.png": "integer labels (8- or 16-bit), ignore_index where not valid (with masks only)",
+              "json": "the sample's meta (with 'encoding': how to get the float values back)"}
+    if version < 2:
+        return {"image.pth": f"torch.save of the {dtype} (4, H, W) tensor R, G, B, T", **common}
+    what = ("8-bit (3, H, W) R, G, B" if dtype == "compact" else f"{dtype} (3, H, W) R, G, B")
+    th = ("(H, W) thermal at the source's precision (uint8 / uint16 counts, float32 for float sources)"
+          if dtype == "compact" else f"{dtype} (H, W) thermal")
+    return {"rgb.npy": f"numpy .npy (no pickle), {what}", "thermal.npy": f"numpy .npy (no pickle), {th}", **common}
 
 
 def _read_text(path: Path) -> str | None:

@@ -49,7 +49,7 @@ def _plan_of(dataset: Any, inputs: list[dict[str, Any]], samples_per_shard: int,
     """The plan: settings read off ``dataset``, its inputs, the inputs left out before it, and the plan hash."""
     cal = getattr(dataset, "calibration", None)
     settings = {
-        "samples_per_shard": samples_per_shard, "image_dtype": image_dtype,
+        "samples_per_shard": samples_per_shard, "image_dtype": image_dtype, "format_version": 2,
         "distance_m": getattr(dataset, "distance_m", None),
         "thermal_range": getattr(dataset, "thermal_range", None),
         "mask_frame": getattr(dataset, "mask_frame", None),

@@ -1,5 +1,9 @@
 """Reading an export back: shard paths, samples from plain ``tarfile`` or webdataset's raw samples.
 
+Format 2 shards (``KEY.rgb.npy``, ``KEY.thermal.npy``) are read with ``allow_pickle=False`` and scaled back
+to the dataset's float values as each sample's ``json`` says (``meta["encoding"]``); format 1 shards
+(``KEY.image.pth``) are still read, with torch's weights-only unpickler. Neither ever runs code from a shard.
+
 A shard that cannot be read raises ``ShardError`` naming the shard file and the member
 (``"OUT/shard-000001.tar: member '0000003_x.json': not valid JSON ..."``); with ``verify=True`` a
 shard whose size or sha256 differs from the export manifest's raises ``ShardChecksumError`` before any
@@ -31,6 +35,7 @@ __all__ = ["decode_sample", "iter_shards", "load_shard", "shard_paths"]
 
 _GLOBAL_RE = re.compile(r"GLOBAL ([\w.]+)")
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_NPY_DTYPES = ("uint8", "uint16", "float16", "float32")
 
 
 def shard_paths(source: str | Path | Iterable[str | Path]) -> list[Path]:
@@ -104,13 +109,69 @@ def _decode_meta(meta: Any, where: str) -> dict[str, Any]:
     return meta
 
 
-def _decode(files: dict[str, Any], members: dict[str, str] | None) -> dict[str, Any]:
-    out: dict[str, Any] = {k: v for k, v in files.items() if k.startswith("__")}
-    raw = files.get("image.pth")
+def _load_npy(data: Any, where: str) -> np.ndarray:
+    """A ``.npy`` member read with ``allow_pickle=False`` (an object array or pickle inside is refused)."""
+    if isinstance(data, np.ndarray):  # already decoded (webdataset, Ray Data: both load .npy without pickles)
+        arr = data
+    else:
+        try:
+            arr = np.load(io.BytesIO(data), allow_pickle=False)
+        except ValueError as e:
+            if "pickle" in str(e):
+                raise ShardError(f"{where}: refuses to unpickle it (an object array; rgbt shards hold plain "
+                                 "numbers, so this member was not written by rgbt)") from None
+            raise ShardError(f"{where}: not a .npy array ({str(e)[:120]})") from None
+        except Exception as e:  # noqa: BLE001 - np.load raises many kinds on garbage (EOF, bad header)
+            raise ShardError(f"{where}: not a .npy array ({type(e).__name__}: {str(e)[:120]})") from None
+    if arr.dtype.name not in _NPY_DTYPES:
+        raise ShardError(f"{where}: holds a {arr.dtype} array, not one of {', '.join(_NPY_DTYPES)}")
+    return arr
+
+
+def _scaled(arr: np.ndarray, enc: Any, where: str) -> torch.Tensor:
+    """``(stored - offset) / divisor`` in float32, as the sample's ``encoding`` says (the dataset's float values)."""
+    if not isinstance(enc, dict) or enc.get("dtype") != arr.dtype.name:
+        raise ShardError(f"{where}: a {arr.dtype} array whose encoding the sample's json does not give "
+                         f"(got {enc!r})")
+    try:
+        offset, divisor = float(enc["offset"]), float(enc["divisor"])
+    except (KeyError, TypeError, ValueError):
+        raise ShardError(f"{where}: encoding {enc!r} needs numeric 'offset' and 'divisor'") from None
+    if not divisor > 0:
+        raise ShardError(f"{where}: encoding divisor must be > 0, got {divisor}")
+    out = arr.astype(np.float32)
+    if offset != 0.0:
+        out -= np.float32(offset)
+    if divisor != 1.0:
+        out /= np.float32(divisor)
+    return torch.from_numpy(out)
+
+
+def _image_v2(files: dict[str, Any], members: dict[str, str] | None, meta: dict[str, Any]) -> torch.Tensor:
+    """The float32 (C, H, W) image of a format-2 sample: ``rgb.npy`` (C-1, H, W) and ``thermal.npy`` (H, W)."""
+    enc = meta.get("encoding") if isinstance(meta.get("encoding"), dict) else {}
+    parts = []
+    for ext, name, ndim in (("rgb.npy", "rgb", 3), ("thermal.npy", "thermal", 2)):
+        where = _where(files, members, ext)
+        if files.get(ext) is None:
+            have = ", ".join(sorted(k for k in files if not k.startswith("__"))) or "nothing"
+            raise ShardError(f"{where}: missing (sample {files.get('__key__')!r} has {have})")
+        arr = _load_npy(files[ext], where)
+        if arr.ndim != ndim:
+            want = "(C, H, W)" if ndim == 3 else "(H, W)"
+            raise ShardError(f"{where}: holds an array of shape {arr.shape}, not {want}")
+        parts.append(_scaled(arr, enc.get(name), where))
+    rgb, thermal = parts
+    if rgb.shape[1:] != thermal.shape:
+        raise ShardError(f"{_where(files, members, 'thermal.npy')}: {tuple(thermal.shape)} does not match the "
+                         f"RGB's {tuple(rgb.shape[1:])}")
+    return torch.cat([rgb, thermal[None]], 0)
+
+
+def _image_v1(files: dict[str, Any], members: dict[str, str] | None) -> torch.Tensor:
+    """The float32 (C, H, W) image of a format-1 sample (``image.pth``, loaded weights-only)."""
+    raw = files["image.pth"]
     where = _where(files, members, "image.pth")
-    if raw is None:
-        have = ", ".join(sorted(k for k in files if not k.startswith("__"))) or "nothing"
-        raise ShardError(f"{where}: missing (sample {files.get('__key__')!r} has {have})")
     image = raw if isinstance(raw, torch.Tensor) else _load_tensor(raw, where)
     if isinstance(image, dict) and isinstance(image.get("image"), torch.Tensor):
         image = image["image"]
@@ -118,7 +179,17 @@ def _decode(files: dict[str, Any], members: dict[str, str] | None) -> dict[str, 
         raise ShardError(f"{where}: holds a {type(image).__name__}, not an image tensor")
     if image.dim() != 3:
         raise ShardError(f"{where}: holds a tensor of shape {tuple(image.shape)}, not a (C, H, W) image")
-    out["image"] = image.to(torch.float32)
+    return image.to(torch.float32)
+
+
+def _decode(files: dict[str, Any], members: dict[str, str] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {k: v for k, v in files.items() if k.startswith("__")}
+    meta = _decode_meta(files.get("json"), _where(files, members, "json"))
+    if files.get("image.pth") is not None and files.get("rgb.npy") is None:
+        image = _image_v1(files, members)
+    else:
+        image = _image_v2(files, members, meta)
+    out["image"] = image
     size = (image.shape[2], image.shape[1])
     if files.get("valid.png") is not None:
         v = _decode_png(files["valid.png"], _where(files, members, "valid.png"), size)
@@ -126,22 +197,23 @@ def _decode(files: dict[str, Any], members: dict[str, str] | None) -> dict[str, 
     if files.get("mask.png") is not None:
         out["mask"] = torch.from_numpy(_decode_png(files["mask.png"], _where(files, members, "mask.png"), size)
                                        .astype(np.int64))
-    out["meta"] = _decode_meta(files.get("json"), _where(files, members, "json"))
+    out["meta"] = meta
     return out
 
 
 def decode_sample(files: dict[str, Any]) -> dict[str, Any]:
-    """One exported sample from its raw files (``{"image.pth": bytes, "json": bytes, ...}``).
+    """One exported sample from its raw files (``{"rgb.npy": bytes, "thermal.npy": bytes, "json": bytes, ...}``).
 
-    Works on what plain ``tarfile`` reading gives and on ``webdataset``'s raw samples
-    (``wds.WebDataset(urls).map(decode_sample)``). Returns a sample like ``RGBTDataset``'s:
+    Works on what plain ``tarfile`` reading gives, on ``webdataset``'s raw or ``.decode()``d samples
+    (``wds.WebDataset(urls).map(decode_sample)``) and on ``ray.data.read_webdataset`` rows; format-1
+    samples (``"image.pth"``) too. Returns a sample like ``RGBTDataset``'s:
     ``"image"`` float32 (C, H, W), ``"valid"`` bool (1, H, W), ``"mask"`` int64 (H, W) when exported,
     ``"meta"`` dict; ``"__key__"`` (and ``"__url__"``) pass through.
 
     Raises:
-        ShardError: a missing or malformed member (no image, an image that is not a tensor, a payload
-            that would run code, an undecodable PNG, a ``.json`` that is not a JSON object), naming the
-            shard (``__url__``) and the member.
+        ShardError: a missing or malformed member (no image, an array that is not a plain ``.npy`` of
+            numbers or a tensor, a payload that would run code, an undecodable PNG, a ``.json`` that is
+            not a JSON object), naming the shard (``__url__``) and the member.
     """
     return _decode(files, None)
 

@@ -19,13 +19,16 @@ from tqdm import tqdm
 
 from rgbt.calibration import save_calibration
 from rgbt.errors import ExportError
-from rgbt.export.encode import _IMAGE_DTYPES, _Encoded, _Encoder
+from rgbt.export.distributed import ENGINES, _write_pending_ray
+from rgbt.export.encode import IMAGE_DTYPES, _Encoder
 from rgbt.export.folder import _existing, _finished, _mismatch, _read_json
 from rgbt.export.inputs import _describe_inputs, _strict
 from rgbt.export.lock import job_lock
 from rgbt.export.manifest import write_manifest
-from rgbt.export.plan import _TMP_RE, EXPORT_SCHEMA, SHARD_PATTERN, _dumps, _plan_of, _shard_range, shards_of_job
-from rgbt.export.writer import _atomic_write, _ShardWriter
+from rgbt.export.plan import _TMP_RE, SHARD_PATTERN, _dumps, _plan_of, _shard_range, shards_of_job
+from rgbt.export.shard import _save_record, _write_shard
+from rgbt.export.urls import local_path
+from rgbt.export.writer import _atomic_write
 from rgbt.utils.loader import pass_through
 
 __all__ = ["ExportResult", "export_dataset"]
@@ -55,23 +58,42 @@ class ExportResult:
         return self.samples_written / self.seconds if self.seconds > 0 else 0.0
 
 
+@dataclass(frozen=True)
+class _Job:
+    """The settings of one export job (what ``export_dataset`` was asked)."""
+
+    samples_per_shard: int
+    num_shards: int
+    shard_index: int
+    workers: int
+    resume: bool
+    overwrite: bool
+    dtype: str
+    progress: bool
+    mp_context: str | None
+    engine: str
+    ray_address: str | None
+
+
 def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int = 100, num_shards: int = 1,
                    shard_index: int = 0, workers: int = 0, resume: bool = False, overwrite: bool = False,
-                   image_dtype: str = "float32", skipped_inputs: Sequence[dict[str, Any]] = (),
-                   calibration_source: str | Path | None = None, progress: bool = True,
-                   settings: dict[str, Any] | None = None, mp_context: str | None = "spawn") -> ExportResult:
+                   dtype: str | None = None, image_dtype: str | None = None,
+                   skipped_inputs: Sequence[dict[str, Any]] = (), calibration_source: str | Path | None = None,
+                   progress: bool = True, settings: dict[str, Any] | None = None, mp_context: str | None = "spawn",
+                   engine: str = "local", ray_address: str | None = None) -> ExportResult:
     """Write ``dataset``'s samples into WebDataset shards in ``out_dir`` (see ``rgbt.export``).
 
     Args:
         dataset: a map-style dataset of sample dicts (``RGBTDataset``; its ``samples`` and
             ``calibration`` name the inputs and the calibration in the manifest). Apply no random
             augmentation here: the shards are the registered data.
-        out_dir: the export folder (created).
-        samples_per_shard: samples per tar shard (about 5.2 MB each for a 640x512 float32 sample).
+        out_dir: the export folder (created): a path or a ``file://`` URL.
+        samples_per_shard: samples per tar shard (about 1.6 MB each for a 640x512 compact sample with
+            16-bit thermal, 5.2 MB as float32).
         num_shards, shard_index: split the work into ``num_shards`` independent jobs; this one writes
             the tar shards ``k`` with ``k % num_shards == shard_index``.
-        workers: DataLoader worker processes that read and encode samples (0: this process).
-        mp_context: how workers start. ``"spawn"`` (default) gives them a clean process: a forked
+        workers: local engine: DataLoader worker processes that read and encode samples (0: this process).
+        mp_context: how local workers start. ``"spawn"`` (default) gives them a clean process: a forked
             worker inherits the locks of the parent's OpenCV / OpenMP thread pools and can hang
             (seen with ``cv2.setNumThreads`` in a forked child after the parent ran OpenCV); it needs
             a picklable dataset (``RGBTDataset`` is) and costs a second or two per worker to start.
@@ -81,12 +103,18 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
         overwrite: write this job's shards again even if finished (each is replaced only when its new
             version is complete), and replace an export of other inputs or settings. Without
             ``resume`` or ``overwrite``, finding finished shards of this job raises ``ExportError``.
-        image_dtype: ``"float32"`` (lossless) or ``"float16"`` (half the size).
+        dtype: ``"compact"`` (default: RGB 8-bit, thermal at its source precision: 8- or 16-bit counts,
+            float32 for float sources), ``"float32"`` (lossless) or ``"float16"``. ``image_dtype`` is
+            the old name of the same setting.
         skipped_inputs: inputs left out before the dataset was built (``{"path", "reason"}`` each;
             files without a twin), recorded in the manifest.
         calibration_source: the calibration file's path, recorded in the manifest.
         progress: show a tqdm bar.
         settings: extra settings recorded in the plan (part of what identifies the export).
+        engine: ``"local"`` (this process and its DataLoader workers) or ``"ray"``: one Ray task per
+            pending shard on a Ray cluster (``rgbt.export.distributed``); the same plan and the same bytes.
+        ray_address: the cluster to join with ``engine="ray"`` (``"auto"``, ``"ray://HOST:10001"``,
+            ``"HOST:6379"``); None joins the running one (``RAY_ADDRESS``) or starts a local one.
 
     Returns:
         ``ExportResult``; ``exit_code`` is 3 when anything of this job's part (or an input left out
@@ -100,24 +128,24 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
     Raises:
         ExportError: an existing export in ``out_dir`` would be overwritten, or bad settings;
             ``ExportLockedError`` (a subclass) when another export is writing these shards there.
+        MissingDependencyError: ``engine="ray"`` without ray installed (``pip install 'rgbt[ray]'``).
     """
-    _check_settings(resume, overwrite, samples_per_shard, image_dtype, workers)
-    out = Path(out_dir)
+    job = _Job(samples_per_shard, num_shards, shard_index, workers, resume, overwrite,
+               _pick_dtype(dtype, image_dtype), progress, mp_context, engine, ray_address)
+    _check_settings(job)
+    out = local_path(out_dir, "the export folder")
     if out.exists() and not out.is_dir():
         raise ExportError(f"{out}: exists and is not a folder")
     t0 = time.perf_counter()
     dataset = _strict(dataset)
     inputs = _describe_inputs(dataset)
     _check_ignore_index(dataset, inputs)
-    plan = _plan_of(dataset, inputs, samples_per_shard, image_dtype, skipped_inputs, settings or {})
+    plan = _plan_of(dataset, inputs, samples_per_shard, job.dtype, skipped_inputs, settings or {})
     mine = shards_of_job(plan["total_shards"], num_shards, shard_index)
     result = ExportResult(out, out / "manifest.json")
     with job_lock(out, plan, num_shards, shard_index) as lock:
         result.notes.extend(lock.notes)
-        _run_job(dataset, out, plan, inputs, mine, result, samples_per_shard=samples_per_shard,
-                 image_dtype=image_dtype, num_shards=num_shards, shard_index=shard_index, resume=resume,
-                 overwrite=overwrite, calibration_source=calibration_source, progress=progress, workers=workers,
-                 mp_context=mp_context)
+        _run_job(dataset, out, plan, inputs, mine, result, job, calibration_source)
         result.skipped = [*plan["skipped_inputs"], *result.skipped]
         result.seconds = time.perf_counter() - t0
         manifest = write_manifest(out)
@@ -125,38 +153,54 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
     return result
 
 
+def _pick_dtype(dtype: str | None, image_dtype: str | None) -> str:
+    if dtype is not None and image_dtype is not None and dtype != image_dtype:
+        raise ExportError(f"dtype {dtype!r} and image_dtype {image_dtype!r} differ; image_dtype is the old name "
+                          "of dtype, pass one")
+    return dtype or image_dtype or "compact"
+
+
 def _run_job(dataset: Any, out: Path, plan: dict[str, Any], inputs: list[dict[str, Any]], mine: list[int],
-             result: ExportResult, *, samples_per_shard: int, image_dtype: str, num_shards: int, shard_index: int,
-             resume: bool, overwrite: bool, calibration_source: str | Path | None, progress: bool, workers: int,
-             mp_context: str | None) -> None:
+             result: ExportResult, job: _Job, calibration_source: str | Path | None) -> None:
     """Check the folder, write the plan files and this job's pending shards (the job lock is held)."""
-    records, done_mine = _prepare_folder(out, plan, mine, num_shards, shard_index, resume, overwrite, result.notes)
+    records, done_mine = _prepare_folder(out, plan, mine, job.num_shards, job.shard_index, job.resume, job.overwrite,
+                                         result.notes)
     _write_plan_files(out, plan, dataset, calibration_source)
 
-    pending = [k for k in mine if overwrite or k not in done_mine]
+    pending = [k for k in mine if job.overwrite or k not in done_mine]
     result.shards_resumed = [SHARD_PATTERN.format(k) for k in mine if k not in pending]
     for k in mine:
         if k not in pending:
             result.skipped.extend(records[k].get("skipped", []))
-    desc = f"export {out.name}" + (f" [{shard_index}/{num_shards}]" if num_shards > 1 else "")
-    bar = tqdm(total=sum(len(_shard_range(k, len(inputs), samples_per_shard)) for k in pending), desc=desc,
-               unit="sample", disable=not progress, dynamic_ncols=True)
+    desc = f"export {out.name}" + (f" [{job.shard_index}/{job.num_shards}]" if job.num_shards > 1 else "")
+    bar = tqdm(total=sum(len(_shard_range(k, len(inputs), job.samples_per_shard)) for k in pending), desc=desc,
+               unit="sample", disable=not job.progress, dynamic_ncols=True)
     try:
-        _write_pending(dataset, out, plan, inputs, pending, result, bar, samples_per_shard=samples_per_shard,
-                       image_dtype=image_dtype, workers=workers, mp_context=mp_context)
+        if job.engine == "ray":
+            records_out = _write_pending_ray(dataset, out, plan, inputs, pending, bar, dtype=job.dtype,
+                                             samples_per_shard=job.samples_per_shard, address=job.ray_address)
+        else:
+            records_out = _write_pending(dataset, out, plan, inputs, pending, bar, job)
+        for record in records_out:
+            result.shards_written.append(record["shard"])
+            result.samples_written += len(record["samples"])
+            result.bytes_written += record["bytes"]
+            result.skipped.extend(record["skipped"])
     finally:
         bar.close()
 
 
-def _check_settings(resume: bool, overwrite: bool, samples_per_shard: int, image_dtype: str, workers: int) -> None:
-    if resume and overwrite:
+def _check_settings(job: _Job) -> None:
+    if job.resume and job.overwrite:
         raise ExportError("pass either resume or overwrite, not both")
-    if samples_per_shard < 1:
-        raise ExportError(f"samples_per_shard must be >= 1, got {samples_per_shard}")
-    if image_dtype not in _IMAGE_DTYPES:
-        raise ExportError(f"image_dtype must be one of {', '.join(_IMAGE_DTYPES)}, got {image_dtype!r}")
-    if workers < 0:
-        raise ExportError(f"workers must be >= 0, got {workers}")
+    if job.samples_per_shard < 1:
+        raise ExportError(f"samples_per_shard must be >= 1, got {job.samples_per_shard}")
+    if job.dtype not in IMAGE_DTYPES:
+        raise ExportError(f"dtype must be one of {', '.join(IMAGE_DTYPES)}, got {job.dtype!r}")
+    if job.workers < 0:
+        raise ExportError(f"workers must be >= 0, got {job.workers}")
+    if job.engine not in ENGINES:
+        raise ExportError(f"engine must be one of {', '.join(ENGINES)}, got {job.engine!r}")
 
 
 def _check_ignore_index(dataset: Any, inputs: list[dict[str, Any]]) -> None:
@@ -227,54 +271,24 @@ def _write_plan_files(out: Path, plan: dict[str, Any], dataset: Any, calibration
 
 
 def _write_pending(dataset: Any, out: Path, plan: dict[str, Any], inputs: list[dict[str, Any]], pending: list[int],
-                   result: ExportResult, bar: Any, *, samples_per_shard: int, image_dtype: str, workers: int,
-                   mp_context: str | None) -> None:
-    """Read and encode the samples of the ``pending`` shards in order (in ``workers`` processes) and write them."""
-    per = samples_per_shard
+                   bar: Any, job: _Job) -> Iterator[dict[str, Any]]:
+    """Read and encode the samples of the ``pending`` shards in order (in ``workers`` processes) and write them.
+
+    Yields each shard's record once the shard and its record are written.
+    """
+    per = job.samples_per_shard
     n = len(inputs)
     keys = [r["key"] for r in inputs]
     order = [i for k in pending for i in _shard_range(k, n, per)]
-    encoder = _Encoder(dataset, keys, _IMAGE_DTYPES[image_dtype])
-    loader = torch.utils.data.DataLoader(encoder, batch_size=None, sampler=order, num_workers=workers,
+    encoder = _Encoder(dataset, keys, job.dtype)
+    loader = torch.utils.data.DataLoader(encoder, batch_size=None, sampler=order, num_workers=job.workers,
                                          collate_fn=pass_through, persistent_workers=False,
-                                         multiprocessing_context=mp_context if workers > 0 and order else None)
+                                         multiprocessing_context=job.mp_context if job.workers > 0 and order else None)
     stream = iter(loader)
     try:
         for k in pending:
             record = _write_shard(out, k, _shard_range(k, n, per), stream, inputs, plan["plan_hash"], bar)
-            _atomic_write(out / "index" / f"shard-{k:06d}.json", _dumps(record))
-            result.shards_written.append(record["shard"])
-            result.samples_written += len(record["samples"])
-            result.bytes_written += record["bytes"]
-            result.skipped.extend(record["skipped"])
+            _save_record(out, record)
+            yield record
     finally:
         del stream
-
-
-def _write_shard(out: Path, k: int, indices: range, stream: Iterator[_Encoded], inputs: list[dict[str, Any]],
-                 plan_hash: str, bar: Any) -> dict[str, Any]:
-    """Write tar shard ``k`` from the next encoded samples of ``stream``; returns its record."""
-    name = SHARD_PATTERN.format(k)
-    writer = _ShardWriter(out / name)
-    samples, skipped = [], []
-    try:
-        for i in indices:
-            enc = next(stream)
-            if enc.index != i:  # the DataLoader keeps the sampler's order
-                raise RuntimeError(f"export got sample {enc.index}, expected {i}")
-            if enc.files is None:
-                files = {x: inputs[i][x] for x in ("rgb", "thermal", "mask") if x in inputs[i]}
-                bad = next((f for f in files.values() if f in enc.reason), None)
-                skipped.append({**({"path": bad} if bad else {}), **files, "index": i, "reason": enc.reason,
-                                "stage": "read", "shard": name})
-            else:
-                for ext, data in enc.files.items():
-                    writer.add(f"{inputs[i]['key']}.{ext}", data)
-                samples.append({"key": inputs[i]["key"], "index": i})
-            bar.update(1)
-        size, sha = writer.commit()
-    except BaseException:
-        writer.abort()
-        raise
-    return {"schema": EXPORT_SCHEMA, "plan_hash": plan_hash, "shard": name, "index": k,
-            "bytes": size, "sha256": sha, "samples": samples, "skipped": skipped}

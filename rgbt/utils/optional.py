@@ -14,6 +14,8 @@ EXTRAS: dict[str, tuple[str, str]] = {
     "pupil_apriltags": ("pupil-apriltags", "apriltags"),
     "matplotlib": ("matplotlib", "plots"),
     "webdataset": ("webdataset", "webdataset"),
+    "ray": ("ray[data]", "ray"),
+    "fsspec": ("fsspec", "fsspec"),
 }
 
 
