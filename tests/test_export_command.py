@@ -92,7 +92,7 @@ def test_cli_keeps_going_past_a_corrupt_image_a_missing_twin_and_an_unreadable_m
     out = tmp_path / "out"
     rc = main(["export", "--rgb", str(src / "rgb"), "--thermal", str(src / "thermal"), "--masks", str(src / "masks"),
                "--calibration", str(data / "calibration.json"), "--distance-m", "30", "--out", str(out),
-               "--samples-per-shard", "2", "--quiet"])
+               "--samples-per-shard", "2", "--dtype", "float32", "--quiet"])  # exact read-back below
     assert rc == 3
     err = capsys.readouterr().err
     assert "skipped 3 input(s)" in err and "Traceback" not in err
