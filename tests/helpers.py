@@ -576,3 +576,60 @@ def folder_snapshot(out: Path) -> dict[str, tuple[int, int, str]]:
     """(size, mtime_ns, sha256) of every file under ``out``, hidden ones included, by relative path."""
     return {str(p.relative_to(out)): (p.stat().st_size, p.stat().st_mtime_ns, sha256_of(p))
             for p in sorted(out.rglob("*")) if p.is_file()}
+
+
+# ---- ray/layouts work: crafted shards whose pickles would leave a marker file, Ray test helpers
+class MarkerPayload:
+    """Pickles as ``Path(marker).touch()``: a reader that unpickles it leaves the marker file behind."""
+
+    def __init__(self, marker: Path):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (Path.touch, (Path(self.marker),))
+
+
+def crafted_shard(path: Path, marker: Path, kind: str = "npy") -> Path:
+    """A shard shaped like rgbt's (KEY.rgb.npy, KEY.thermal.npy, KEY.json) whose array member carries a pickle.
+
+    ``kind="npy"``: ``rgb.npy`` is an object array (a pickle inside the .npy); ``"pth"``: a v1
+    ``image.pth`` member holding the payload (torch.save).
+    """
+    import io
+
+    buf = io.BytesIO()
+    if kind == "npy":
+        arr = np.empty(1, dtype=object)
+        arr[0] = MarkerPayload(marker)
+        np.save(buf, arr, allow_pickle=True)
+        name = "x.rgb.npy"
+    else:
+        torch.save({"image": MarkerPayload(marker)}, buf)
+        name = "x.image.pth"
+    thermal = io.BytesIO()
+    np.save(thermal, np.zeros((2, 3), np.uint8))
+    meta = b'{"encoding": {"rgb": {"dtype": "uint8", "offset": 0, "divisor": 255}, "thermal": {"dtype": "uint8", ' \
+           b'"offset": 0, "divisor": 255}}}'
+    return make_tar(path, {name: buf.getvalue(), "x.thermal.npy": thermal.getvalue(), "x.json": meta})
+
+
+class KillOnceDataset(torch.utils.data.Dataset):
+    """The same dataset (same plan); at index ``at`` the first process to get there kills itself (SIGKILL).
+
+    ``marker`` (created just before) says it happened; later attempts (a retried Ray task) read normally.
+    """
+
+    def __init__(self, ds, at: int, marker: Path):
+        self._ds, self._at, self._marker = ds, at, Path(marker)
+
+    def __getattr__(self, name):
+        return getattr(self.__dict__["_ds"], name)
+
+    def __len__(self):
+        return len(self._ds)
+
+    def __getitem__(self, i):
+        if i == self._at and not self._marker.exists():
+            self._marker.write_text(str(os.getpid()))
+            os.kill(os.getpid(), 9)
+        return self._ds[i]
