@@ -623,6 +623,8 @@ class KillOnceDataset(torch.utils.data.Dataset):
         self._ds, self._at, self._marker = ds, at, Path(marker)
 
     def __getattr__(self, name):
+        if "_ds" not in self.__dict__:  # while unpickling (a Ray worker): no attributes yet
+            raise AttributeError(name)
         return getattr(self.__dict__["_ds"], name)
 
     def __len__(self):
