@@ -635,3 +635,12 @@ class KillOnceDataset(torch.utils.data.Dataset):
             self._marker.write_text(str(os.getpid()))
             os.kill(os.getpid(), 9)
         return self._ds[i]
+
+
+class PausingDataset(PausedDataset):
+    """``PausedDataset`` that also unpickles in a Ray worker (no attribute lookups before its state is set)."""
+
+    def __getattr__(self, name):
+        if "_ds" not in self.__dict__:
+            raise AttributeError(name)
+        return getattr(self.__dict__["_ds"], name)
