@@ -47,7 +47,11 @@ def shard_urls(source: str | Path | Iterable[str | Path]) -> list[str] | str:
 
 
 def to_training_sample(sample: dict[str, Any]) -> dict[str, Any]:
-    """A decoded shard sample as ``RGBTDataset`` gives it: ``image``, ``valid``, ``mask`` (with masks), ``meta``."""
+    """A decoded shard sample as ``RGBTDataset`` gives it: ``image``, ``valid``, ``mask`` (with masks), ``meta``.
+
+    (In ``shard_pipeline`` webdataset's ``map`` stage puts ``"__key__"`` back on each sample; it collates
+    as a list of strings and training loops ignore it.)
+    """
     return {k: v for k, v in sample.items() if not k.startswith("__")}
 
 
