@@ -12,16 +12,23 @@ resident memory after warm-up and at the end (it must stay flat). The inputs are
 generated into a temporary folder (nothing is downloaded): a textured 48 MP JPEG and the synthetic
 rig's cameras (``rgbt.synthetic.make_rig``) at those sizes.
 
+With ``--export``: the export and read side instead (``export_benchmark``): export throughput of the
+local engine with 1 and 2 workers and of the Ray engine with 2 CPUs over the same shard plan (Ray's
+overhead per sample), the shard read rate per core from the page cache (``iter_shards`` and
+``shard_pipeline``, one thread), and bytes per sample of every format and dtype.
+
 Usage::
 
     python scripts/benchmark.py            # full run (about 3-5 minutes on one core)
     python scripts/benchmark.py --quick    # one repeat each, 40 DataLoader samples
     python scripts/benchmark.py --json results.json
+    python scripts/benchmark.py --export --samples 96 --rgb-size 4000x3000   # the export/read side
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import statistics
@@ -46,6 +53,7 @@ except ImportError:  # run from a checkout without installing the package
 
 from rgbt.calibration import RigCalibration, save_calibration  # noqa: E402
 from rgbt.dataset import RGBTDataset, RGBTPair, read_rgb  # noqa: E402
+from rgbt.export import export_dataset, export_layout, iter_shards, shard_pipeline  # noqa: E402
 from rgbt.synthetic import make_rig  # noqa: E402
 
 
@@ -215,7 +223,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noise", type=float, default=6.0, help="sensor noise of the synthetic JPEG (grey levels)")
     ap.add_argument("--no-kornia", action="store_true", help="skip kornia's two-step (needs ~3.5 GB at 48 MP)")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers to this JSON file")
+    ap.add_argument("--export", action="store_true", help="benchmark the export and shard reading instead")
+    ap.add_argument("--no-ray", action="store_true", help="with --export: skip the Ray engine")
     args = ap.parse_args(argv)
+    if args.export:
+        return export_benchmark(args)
     repeats = args.repeats or (1 if args.quick else 5)
     k_repeats = args.kornia_repeats or (1 if args.quick else 2)
     samples = args.samples or (40 if args.quick else 1000)
@@ -300,6 +312,121 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     return 0
+
+
+# ---------------------------------------------------------------------------------------------- export and reading
+def _timed_export(ds: RGBTDataset, out: Path, **kw: Any) -> float:
+    t0 = time.perf_counter()
+    res = export_dataset(ds, out, progress=False, **kw)
+    assert res.samples_written == len(ds), res.skipped
+    return time.perf_counter() - t0
+
+
+def _read_rate(out: Path, reader: str) -> dict[str, float]:
+    """Samples/s of one process on one thread reading every shard of ``out`` (a warm-up pass first: page cache)."""
+    def run() -> tuple[int, float]:
+        t0 = time.perf_counter()
+        if reader == "iter_shards":
+            n = sum(1 for _ in iter_shards(out))
+        else:
+            n = sum(1 for _ in shard_pipeline(out, shuffle=0))
+        return n, time.perf_counter() - t0
+
+    run()
+    n, sec = min((run() for _ in range(2)), key=lambda x: x[1])
+    return {"samples": n, "seconds": sec, "samples_per_s": n / sec}
+
+
+def _folder_bytes(out: Path) -> int:
+    return sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+
+
+def _export_inputs(root: Path, args: argparse.Namespace) -> tuple[RGBTDataset, RGBTDataset]:
+    """640x512 16-bit and 8-bit thermal with the RGB JPEG, ``--samples`` pairs each (the same files repeated)."""
+    rgb_path, th_path, cal_path, _ = make_inputs(root, args.rgb_size, args.thermal_size, noise=args.noise)
+    th8 = cv2.imread(str(th_path), cv2.IMREAD_UNCHANGED)
+    th16 = root / "thermal16.png"
+    cv2.imwrite(str(th16), (th8.astype(np.uint16) * 257 + np.random.default_rng(0).integers(0, 257, th8.shape))
+                .astype(np.uint16))
+    n = args.samples or 48
+    ds16 = RGBTDataset([RGBTPair(rgb_path, th16)] * n, cal_path, distance_m=30.0)
+    ds8 = RGBTDataset([RGBTPair(rgb_path, th_path)] * n, cal_path, distance_m=30.0)
+    return ds16, ds8
+
+
+def export_benchmark(args: argparse.Namespace) -> int:
+    """Export throughput (local 1 / 2 workers, Ray 2 CPUs), read rate per core, bytes per sample (``--export``)."""
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    res: dict[str, Any] = {"rgb_size": list(args.rgb_size), "thermal_size": list(args.thermal_size),
+                           "cpu_count": os.cpu_count(), "loadavg_start": os.getloadavg()[0]}
+    with tempfile.TemporaryDirectory(prefix="rgbt-bench-export-") as tmp:
+        root = Path(tmp)
+        ds16, ds8 = _export_inputs(root, args)
+        n, per = len(ds16), max(1, len(ds16) // 8)
+        res["samples"], res["samples_per_shard"] = n, per
+        times = {"local_1": _timed_export(ds16, root / "l1", samples_per_shard=per),
+                 "local_2": _timed_export(ds16, root / "l2", samples_per_shard=per, workers=2)}
+        if not args.no_ray:
+            import ray
+
+            t0 = time.perf_counter()
+            ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False,
+                     runtime_env={"env_vars": {"PYTHONPATH": str(Path(__file__).resolve().parents[1])}})
+            _timed_export(RGBTDataset(ds16.samples[:2], ds16.calibration, distance_m=30.0), root / "warm",
+                          samples_per_shard=1, engine="ray")  # start the 2 workers (imports torch, rgbt)
+            res["ray_start_s"] = time.perf_counter() - t0
+            times["ray_2"] = _timed_export(ds16, root / "r2", samples_per_shard=per, engine="ray")
+            ray.shutdown()
+            res["ray_same_bytes"] = shard_shas_of(root / "r2") == shard_shas_of(root / "l1")
+        res["export_s"] = times
+        res["export_samples_per_s"] = {k: n / v for k, v in times.items()}
+        if "ray_2" in times:
+            res["ray_overhead_per_sample"] = times["ray_2"] / times["local_2"] - 1.0
+        sizes: dict[str, float] = {}
+        for label, ds, dtype in (("compact, 16-bit thermal", ds16, "compact"), ("compact, 8-bit thermal", ds8,
+                                 "compact"), ("float16", ds16, "float16"), ("float32", ds16, "float32")):
+            out = root / label.replace(" ", "_").replace(",", "")
+            if dtype == "compact" and ds is ds16:
+                out = root / "l1"
+            else:
+                _timed_export(ds, out, samples_per_shard=per, dtype=dtype)
+            sizes[f"webdataset {label}"] = sum(f.stat().st_size for f in out.glob("shard-*.tar")) / n
+            if label in ("compact, 16-bit thermal", "float32"):
+                res.setdefault("read", {})[label] = {r: _read_rate(out, r) for r in ("iter_shards", "shard_pipeline")}
+        for fmt in ("mfnet", "cmx"):
+            small = RGBTDataset(ds16.samples[:8], ds16.calibration, distance_m=30.0)
+            export_layout(small, root / fmt, format=fmt, progress=False)
+            sizes[fmt] = _folder_bytes(root / fmt) / len(small)
+        res["bytes_per_sample"] = sizes
+    res["loadavg_end"] = os.getloadavg()[0]
+    _print_export(res)
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+def shard_shas_of(out: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.glob("shard-*.tar"))}
+
+
+def _print_export(res: dict[str, Any]) -> None:
+    w, h = res["thermal_size"]
+    print(f"export of {res['samples']} samples ({res['rgb_size'][0]}x{res['rgb_size'][1]} JPEG + {w}x{h} 16-bit "
+          f"thermal -> {w}x{h}), {res['samples_per_shard']} per shard, on {res['cpu_count']} cores:")
+    for k, v in res["export_samples_per_s"].items():
+        print(f"  {k:<8} {v:7.2f} samples/s ({res['export_s'][k]:.1f} s)")
+    if "ray_overhead_per_sample" in res:
+        print(f"  Ray vs local, 2 workers: {res['ray_overhead_per_sample'] * 100:+.1f}% per sample (target <= 10%); "
+              f"Ray start + worker warm-up {res['ray_start_s']:.1f} s (not counted); same bytes: "
+              f"{res['ray_same_bytes']}")
+    print("shard read rate, one process, one thread, from the page cache (target >= 300 samples/s per core):")
+    for label, readers in res["read"].items():
+        print("  " + label + ": " + ", ".join(f"{r} {v['samples_per_s']:.0f} samples/s" for r, v in readers.items()))
+    print("bytes per sample:")
+    for k, v in res["bytes_per_sample"].items():
+        print(f"  {k:<32} {v / 1e6:6.3f} MB")
+    print(f"(load average {res['loadavg_start']:.2f} -> {res['loadavg_end']:.2f})")
 
 
 if __name__ == "__main__":

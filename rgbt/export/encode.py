@@ -32,8 +32,9 @@ _FLOATS = {"float32": np.float32, "float16": np.float16}
 _COUNTS = {"uint8": (np.uint8, 255), "uint16": (np.uint16, 65535)}
 
 
-def _png(arr: np.ndarray, what: str) -> bytes:
-    ok, buf = cv2.imencode(".png", arr)
+def _png(arr: np.ndarray, what: str, bilevel: bool = False) -> bytes:
+    """``arr`` as PNG bytes; ``bilevel``: a 1-bit PNG of a 0/255 mask (decodes twice as fast, to 0/255)."""
+    ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_BILEVEL, 1] if bilevel else [])
     if not ok:
         raise ValueError(f"cannot encode the {what} as PNG")
     return buf.tobytes()
@@ -113,7 +114,7 @@ def _encode(sample: dict[str, Any], key: str, dtype: str) -> tuple[dict[str, byt
     valid = sample.get("valid")
     if valid is not None:
         v = valid.detach().to("cpu", torch.bool).reshape(image.shape[-2:]).numpy()
-        files["valid.png"] = _png(v.astype(np.uint8) * 255, "valid mask")
+        files["valid.png"] = _png(v.astype(np.uint8) * 255, "valid mask", bilevel=True)
     if sample.get("mask") is not None:
         files["mask.png"] = _encode_mask(sample["mask"])
     meta["key"] = key

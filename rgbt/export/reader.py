@@ -128,8 +128,8 @@ def _load_npy(data: Any, where: str) -> np.ndarray:
     return arr
 
 
-def _scaled(arr: np.ndarray, enc: Any, where: str) -> torch.Tensor:
-    """``(stored - offset) / divisor`` in float32, as the sample's ``encoding`` says (the dataset's float values)."""
+def _scale_into(out: np.ndarray, arr: np.ndarray, enc: Any, where: str) -> None:
+    """``out[...] = (stored - offset) / divisor`` in float32 (the dataset's float values), as ``encoding`` says."""
     if not isinstance(enc, dict) or enc.get("dtype") != arr.dtype.name:
         raise ShardError(f"{where}: a {arr.dtype} array whose encoding the sample's json does not give "
                          f"(got {enc!r})")
@@ -139,19 +139,23 @@ def _scaled(arr: np.ndarray, enc: Any, where: str) -> torch.Tensor:
         raise ShardError(f"{where}: encoding {enc!r} needs numeric 'offset' and 'divisor'") from None
     if not divisor > 0:
         raise ShardError(f"{where}: encoding divisor must be > 0, got {divisor}")
-    out = arr.astype(np.float32)
+    # one pass each, float32 throughout: (float32(q) - float32(offset)) / float32(divisor), as RGBTDataset computes
     if offset != 0.0:
-        out -= np.float32(offset)
+        np.subtract(arr, np.float32(offset), out=out, dtype=np.float32)
+        src: np.ndarray = out
+    else:
+        src = arr
     if divisor != 1.0:
-        out /= np.float32(divisor)
-    return torch.from_numpy(out)
+        np.divide(src, np.float32(divisor), out=out, dtype=np.float32)
+    elif src is not out:
+        out[...] = src
 
 
 def _image_v2(files: dict[str, Any], members: dict[str, str] | None, meta: dict[str, Any]) -> torch.Tensor:
     """The float32 (C, H, W) image of a format-2 sample: ``rgb.npy`` (C-1, H, W) and ``thermal.npy`` (H, W)."""
     enc = meta.get("encoding") if isinstance(meta.get("encoding"), dict) else {}
-    parts = []
-    for ext, name, ndim in (("rgb.npy", "rgb", 3), ("thermal.npy", "thermal", 2)):
+    arrays = []
+    for ext, ndim in (("rgb.npy", 3), ("thermal.npy", 2)):
         where = _where(files, members, ext)
         if files.get(ext) is None:
             have = ", ".join(sorted(k for k in files if not k.startswith("__"))) or "nothing"
@@ -160,12 +164,15 @@ def _image_v2(files: dict[str, Any], members: dict[str, str] | None, meta: dict[
         if arr.ndim != ndim:
             want = "(C, H, W)" if ndim == 3 else "(H, W)"
             raise ShardError(f"{where}: holds an array of shape {arr.shape}, not {want}")
-        parts.append(_scaled(arr, enc.get(name), where))
-    rgb, thermal = parts
+        arrays.append(arr)
+    rgb, thermal = arrays
     if rgb.shape[1:] != thermal.shape:
         raise ShardError(f"{_where(files, members, 'thermal.npy')}: {tuple(thermal.shape)} does not match the "
                          f"RGB's {tuple(rgb.shape[1:])}")
-    return torch.cat([rgb, thermal[None]], 0)
+    out = np.empty((rgb.shape[0] + 1, *thermal.shape), np.float32)
+    _scale_into(out[:-1], rgb, enc.get("rgb"), _where(files, members, "rgb.npy"))
+    _scale_into(out[-1], thermal, enc.get("thermal"), _where(files, members, "thermal.npy"))
+    return torch.from_numpy(out)
 
 
 def _image_v1(files: dict[str, Any], members: dict[str, str] | None) -> torch.Tensor:
