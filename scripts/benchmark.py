@@ -365,8 +365,8 @@ def export_benchmark(args: argparse.Namespace) -> int:
         ds16, ds8 = _export_inputs(root, args)
         n, per = len(ds16), max(1, len(ds16) // 8)
         res["samples"], res["samples_per_shard"] = n, per
-        times = {"local_1": _timed_export(ds16, root / "l1", samples_per_shard=per),
-                 "local_2": _timed_export(ds16, root / "l2", samples_per_shard=per, workers=2)}
+        small = RGBTDataset(ds16.samples[: 2 * per], ds16.calibration, distance_m=30.0)
+        runs = {"local_1": {"samples_per_shard": per}, "local_2": {"samples_per_shard": per, "workers": 2}}
         if not args.no_ray:
             import ray
 
@@ -376,19 +376,28 @@ def export_benchmark(args: argparse.Namespace) -> int:
             _timed_export(RGBTDataset(ds16.samples[:2], ds16.calibration, distance_m=30.0), root / "warm",
                           samples_per_shard=1, engine="ray")  # start the 2 workers (imports torch, rgbt)
             res["ray_start_s"] = time.perf_counter() - t0
-            times["ray_2"] = _timed_export(ds16, root / "r2", samples_per_shard=per, engine="ray")
+            runs["ray_2"] = {"samples_per_shard": per, "engine": "ray"}
+        times, marginal = {}, {}
+        for name, kw in runs.items():
+            # the whole export, and the cost per sample beyond a small export's (worker start, plan, manifest)
+            times[name] = _timed_export(ds16, root / name, **kw)
+            fixed = _timed_export(small, root / f"{name}_small", **kw)
+            marginal[name] = (times[name] - fixed) / (n - len(small))
+        if not args.no_ray:
             ray.shutdown()
-            res["ray_same_bytes"] = shard_shas_of(root / "r2") == shard_shas_of(root / "l1")
+            res["ray_same_bytes"] = shard_shas_of(root / "ray_2") == shard_shas_of(root / "local_1")
+        res["marginal_s_per_sample"] = marginal
         res["export_s"] = times
         res["export_samples_per_s"] = {k: n / v for k, v in times.items()}
         if "ray_2" in times:
-            res["ray_overhead_per_sample"] = times["ray_2"] / times["local_2"] - 1.0
+            res["ray_overhead_per_sample"] = marginal["ray_2"] / marginal["local_2"] - 1.0
+            res["ray_overhead_whole_export"] = times["ray_2"] / times["local_2"] - 1.0
         sizes: dict[str, float] = {}
         for label, ds, dtype in (("compact, 16-bit thermal", ds16, "compact"), ("compact, 8-bit thermal", ds8,
                                  "compact"), ("float16", ds16, "float16"), ("float32", ds16, "float32")):
             out = root / label.replace(" ", "_").replace(",", "")
             if dtype == "compact" and ds is ds16:
-                out = root / "l1"
+                out = root / "local_1"
             else:
                 _timed_export(ds, out, samples_per_shard=per, dtype=dtype)
             sizes[f"webdataset {label}"] = sum(f.stat().st_size for f in out.glob("shard-*.tar")) / n
@@ -415,10 +424,13 @@ def _print_export(res: dict[str, Any]) -> None:
     print(f"export of {res['samples']} samples ({res['rgb_size'][0]}x{res['rgb_size'][1]} JPEG + {w}x{h} 16-bit "
           f"thermal -> {w}x{h}), {res['samples_per_shard']} per shard, on {res['cpu_count']} cores:")
     for k, v in res["export_samples_per_s"].items():
-        print(f"  {k:<8} {v:7.2f} samples/s ({res['export_s'][k]:.1f} s)")
+        small = 2 * res["samples_per_shard"]
+        print(f"  {k:<8} {v:7.2f} samples/s ({res['export_s'][k]:.1f} s); beyond a {small}-sample export: "
+              f"{res['marginal_s_per_sample'][k] * 1e3:.0f} ms per sample")
     if "ray_overhead_per_sample" in res:
         print(f"  Ray vs local, 2 workers: {res['ray_overhead_per_sample'] * 100:+.1f}% per sample (target <= 10%); "
-              f"Ray start + worker warm-up {res['ray_start_s']:.1f} s (not counted); same bytes: "
+              f"whole export {res['ray_overhead_whole_export'] * 100:+.1f}%; Ray start + worker warm-up "
+              f"{res['ray_start_s']:.1f} s (not counted); same bytes: "
               f"{res['ray_same_bytes']}")
     print("shard read rate, one process, one thread, from the page cache (target >= 300 samples/s per core):")
     for label, readers in res["read"].items():

@@ -1,4 +1,4 @@
-"""Shard format 2: compact arrays as .npy, each reader's values against RGBTDataset's, deterministic bytes, v1 still read."""
+"""Shard format 2: compact .npy arrays read back against RGBTDataset, deterministic bytes, v1 shards still read."""
 
 from __future__ import annotations
 

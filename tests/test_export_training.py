@@ -1,4 +1,4 @@
-"""Training from shards: ``shard_pipeline`` on N nodes x M workers, resampled epochs, and the same loop as on RGBTDataset."""
+"""Training from shards: ``shard_pipeline`` on N nodes x M workers, resampled epochs, the loop of RGBTDataset."""
 
 from __future__ import annotations
 
