@@ -121,3 +121,7 @@ class ShardError(ExportError):
 
 class ShardChecksumError(ShardError):
     """A tar shard's size or sha256 differs from what the export manifest records (or no manifest lists it)."""
+
+
+# ---- errors added by the ray/layouts work (keep this block separate) ----
+# (none: the Ray engine, the layouts and the URL checks raise ExportError / ShardError / MissingDependencyError)

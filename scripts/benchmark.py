@@ -31,6 +31,7 @@ import argparse
 import hashlib
 import json
 import os
+import shutil
 import statistics
 import sys
 import tempfile
@@ -225,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers to this JSON file")
     ap.add_argument("--export", action="store_true", help="benchmark the export and shard reading instead")
     ap.add_argument("--no-ray", action="store_true", help="with --export: skip the Ray engine")
+    ap.add_argument("--rounds", type=int, default=3, help="with --export: runs of each engine, the best kept")
     args = ap.parse_args(argv)
     if args.export:
         return export_benchmark(args)
@@ -322,19 +324,25 @@ def _timed_export(ds: RGBTDataset, out: Path, **kw: Any) -> float:
     return time.perf_counter() - t0
 
 
-def _read_rate(out: Path, reader: str) -> dict[str, float]:
-    """Samples/s of one process on one thread reading every shard of ``out`` (a warm-up pass first: page cache)."""
-    def run() -> tuple[int, float]:
-        t0 = time.perf_counter()
+def _read_rate(out: Path, reader: str, repeats: int = 3) -> dict[str, float]:
+    """Samples/s of one process on one thread reading every shard of ``out`` (a warm-up pass first: page cache).
+
+    ``samples_per_cpu_s`` (samples per second of this process's CPU time) is the rate per core, which other
+    processes on a shared machine do not change; ``samples_per_s`` is the best wall-clock pass.
+    """
+    def run() -> tuple[int, float, float]:
+        t0, c0 = time.perf_counter(), time.process_time()
         if reader == "iter_shards":
             n = sum(1 for _ in iter_shards(out))
         else:
             n = sum(1 for _ in shard_pipeline(out, shuffle=0))
-        return n, time.perf_counter() - t0
+        return n, time.perf_counter() - t0, time.process_time() - c0
 
     run()
-    n, sec = min((run() for _ in range(2)), key=lambda x: x[1])
-    return {"samples": n, "seconds": sec, "samples_per_s": n / sec}
+    passes = [run() for _ in range(repeats)]
+    n = passes[0][0]
+    wall, cpu = min(p[1] for p in passes), min(p[2] for p in passes)
+    return {"samples": n, "seconds": wall, "samples_per_s": n / wall, "samples_per_cpu_s": n / cpu}
 
 
 def _folder_bytes(out: Path) -> int:
@@ -377,12 +385,25 @@ def export_benchmark(args: argparse.Namespace) -> int:
                           samples_per_shard=1, engine="ray")  # start the 2 workers (imports torch, rgbt)
             res["ray_start_s"] = time.perf_counter() - t0
             runs["ray_2"] = {"samples_per_shard": per, "engine": "ray"}
-        times, marginal = {}, {}
-        for name, kw in runs.items():
-            # the whole export, and the cost per sample beyond a small export's (worker start, plan, manifest)
-            times[name] = _timed_export(ds16, root / name, **kw)
-            fixed = _timed_export(small, root / f"{name}_small", **kw)
-            marginal[name] = (times[name] - fixed) / (n - len(small))
+        # every engine --rounds times, interleaved, the best run each (the machine is shared: the minimum is
+        # the run least slowed by others); the cost per sample beyond a small export's (worker start, plan,
+        # manifest) is the steady-state rate a long export runs at
+        best: dict[str, float] = {}
+        best_small: dict[str, float] = {}
+        for r in range(args.rounds):
+            for name, kw in runs.items():
+                t = _timed_export(ds16, root / f"{name}_{r}", **kw)
+                best[name] = min(best.get(name, t), t)
+                t = _timed_export(small, root / f"{name}_small_{r}", **kw)
+                best_small[name] = min(best_small.get(name, t), t)
+        times = best
+        marginal = {k: (best[k] - best_small[k]) / (n - len(small)) for k in best}
+        for r in range(1, args.rounds):
+            for name in runs:
+                for f in (root / f"{name}_{r}", root / f"{name}_small_{r}"):
+                    shutil.rmtree(f, ignore_errors=True)
+        for name in runs:
+            (root / f"{name}_0").rename(root / name)
         if not args.no_ray:
             ray.shutdown()
             res["ray_same_bytes"] = shard_shas_of(root / "ray_2") == shard_shas_of(root / "local_1")
@@ -434,7 +455,8 @@ def _print_export(res: dict[str, Any]) -> None:
               f"{res['ray_same_bytes']}")
     print("shard read rate, one process, one thread, from the page cache (target >= 300 samples/s per core):")
     for label, readers in res["read"].items():
-        print("  " + label + ": " + ", ".join(f"{r} {v['samples_per_s']:.0f} samples/s" for r, v in readers.items()))
+        print("  " + label + ": " + ", ".join(f"{r} {v['samples_per_cpu_s']:.0f} per CPU-s ({v['samples_per_s']:.0f}/s "
+                                              "wall)" for r, v in readers.items()))
     print("bytes per sample:")
     for k, v in res["bytes_per_sample"].items():
         print(f"  {k:<32} {v / 1e6:6.3f} MB")

@@ -11,7 +11,15 @@ import os
 from pathlib import Path
 
 import pytest
-from helpers import KillOnceDataset, crafted_shard, export_data, hidden_files, shard_shas, six_samples
+from helpers import (
+    KillOnceDataset,
+    crafted_shard,
+    export_data,
+    export_source,
+    hidden_files,
+    shard_shas,
+    six_samples,
+)
 
 ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'rgbt[ray]')")
 
@@ -52,6 +60,17 @@ def test_ray_engine_writes_the_local_engines_shards(data, local_reference, ray_l
     a, b = read_export_manifest(tmp_path / "out"), read_export_manifest(local_reference)
     assert a["plan_hash"] == b["plan_hash"] and a["shards"] == b["shards"] and a["samples"] == b["samples"]
     assert ray.is_initialized()  # a Ray the caller started is left running
+
+
+def test_ray_engine_names_skipped_inputs_as_the_local_engine_does(data, ray_local, tmp_path):
+    ds = export_source(data, "dirty")  # a truncated JPEG (read stage) and an RGB without a twin (pairing)
+    skipped = [{"path": str(p), "reason": "no twin", "stage": "pairing"} for p in ds.unpaired_rgb]
+    a = export_dataset(ds, tmp_path / "local", samples_per_shard=2, skipped_inputs=skipped, progress=False)
+    b = export_dataset(ds, tmp_path / "ray", samples_per_shard=2, skipped_inputs=skipped, progress=False, engine="ray")
+    assert a.exit_code == b.exit_code == 3 and a.skipped == b.skipped and len(b.skipped) == 2
+    ma, mb = read_export_manifest(tmp_path / "local"), read_export_manifest(tmp_path / "ray")
+    assert ma["skipped"] == mb["skipped"] and {s["stage"] for s in mb["skipped"]} == {"read", "pairing"}
+    assert shard_shas(tmp_path / "local") == shard_shas(tmp_path / "ray")
 
 
 def test_killed_worker_is_retried_nothing_lost_or_doubled(data, local_reference, ray_local, tmp_path):

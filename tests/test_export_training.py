@@ -88,3 +88,15 @@ def test_the_same_training_loop_runs_on_the_dataset_and_on_shards(masked, shards
     on_shards = _train_steps(loader)
     assert len(on_dataset) == len(on_shards) == 3 and all(torch.isfinite(torch.tensor(on_shards)))
     assert abs(on_dataset[0] - sorted(on_shards)[0]) < 1.0  # the same kind of data: losses of one scale
+
+
+def test_pipeline_opens_fsspec_urls(shards, masked):
+    """An object-store URL opens through fsspec (here its in-memory file system: what s3fs / gcsfs do remotely)."""
+    fsspec = pytest.importorskip("fsspec", reason="fsspec is not installed (pip install 'rgbt[fsspec]')")
+    fs = fsspec.filesystem("memory")
+    for p in sorted(shards.glob("shard-*.tar")):
+        fs.pipe(f"/bucket/rgbt-out/{p.name}", p.read_bytes())
+    got = list(shard_pipeline("memory://bucket/rgbt-out/shard-{000000..000005}.tar", shuffle=0))
+    assert sorted(s["meta"]["index"] for s in got) == list(range(6))
+    assert float((got[0]["image"] - masked[got[0]["meta"]["index"]]["image"]).abs().max()) <= 0.5 / 255 + 1e-6
+    fs.rm("/bucket", recursive=True)

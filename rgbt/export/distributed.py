@@ -58,8 +58,10 @@ def _connect(ray: Any, address: str | None) -> bool:
     """Join the cluster at ``address`` (or the running one, or start one); True when this call started Ray."""
     if ray.is_initialized():
         return False
-    ray.init(address=address, runtime_env=_runtime_env(), include_dashboard=False, log_to_driver=True,
-             configure_logging=False)
+    kwargs: dict[str, Any] = {"runtime_env": _runtime_env()}
+    if address is None or address == "local":  # starting a local Ray (ray:// clients take no such settings)
+        kwargs.update(include_dashboard=False, configure_logging=False)
+    ray.init(address=address, **kwargs)
     return True
 
 

@@ -10,6 +10,7 @@ from typing import Any
 
 from rgbt.dataset import RGBTDataset
 from rgbt.errors import ExportError
+from rgbt.export.urls import local_path
 
 __all__ = ["dataset_for_export"]
 
@@ -55,8 +56,12 @@ def dataset_for_export(calibration: str | Path, *, rgb_dir: str | Path | None = 
 
     Either ``rgb_dir`` and ``thermal_dir`` (paired by name, masks found in ``masks_dir`` by name) or
     a CSV ``manifest`` (columns ``rgb``, ``thermal``, optional ``mask``, ``distance_m``; a listed file
-    that does not exist is skipped when it is read). ``kwargs`` go to ``RGBTDataset``.
+    that does not exist is skipped when it is read). ``kwargs`` go to ``RGBTDataset``. Paths may be
+    ``file://`` URLs (``rgbt.export.urls.local_path``).
     """
+    calibration = local_path(calibration, "the calibration file")
+    rgb_dir, thermal_dir, manifest, masks_dir = (None if p is None else local_path(p, "an input path")
+                                                 for p in (rgb_dir, thermal_dir, manifest, masks_dir))
     if manifest is not None:
         if rgb_dir is not None or thermal_dir is not None or masks_dir is not None:
             raise ExportError("give either a manifest CSV or --rgb/--thermal (and --masks) folders, not both")

@@ -26,7 +26,8 @@ it batches itself (``batch_size=``), or let the DataLoader batch samples.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +60,24 @@ def _decode(sample: dict[str, Any]) -> dict[str, Any]:
     return to_training_sample(decode_sample(sample))
 
 
+# schemes webdataset opens itself (gopen); any other URL (s3://, gs://, az://, memory://, ...) opens through fsspec
+_GOPEN_SCHEMES = ("file", "pipe", "http", "https")
+
+
+def _open_streams(urls: Iterable[dict[str, Any]]) -> Iterator[dict[str, Any]]:
+    """webdataset's ``url_opener``, with fsspec for object-store URLs (its backend, e.g. s3fs or gcsfs, installed)."""
+    wds = optional_import("webdataset", "shard_pipeline reads shards")
+    for item in urls:
+        url = str(item["url"])
+        scheme = url.split("://", 1)[0] if is_url(url) else "file"
+        if scheme in _GOPEN_SCHEMES:
+            yield from wds.tariterators.url_opener([item], handler=wds.reraise_exception)
+            continue
+        fsspec = optional_import("fsspec", f"shard_pipeline opens {scheme}:// URLs")
+        with fsspec.open(url, "rb") as stream:
+            yield {**item, "stream": stream}  # read to its end by the tar expander before the next one opens
+
+
 def shard_pipeline(source: str | Path | Iterable[str | Path], *, shuffle: int = 1000, resampled: bool = False,
                    epoch_length: int | None = None, seed: int = 0, batch_size: int | None = None,
                    split_by_node: bool = True, split_by_worker: bool = True, transforms: Any = None) -> Any:
@@ -66,8 +85,9 @@ def shard_pipeline(source: str | Path | Iterable[str | Path], *, shuffle: int = 
 
     Args:
         source: an export folder, a list of shard paths or URLs, or a brace pattern
-            (``"s3://bucket/out/shard-{000000..000099}.tar"``; remote URLs open through fsspec / pipes
-            as webdataset does).
+            (``"s3://bucket/out/shard-{000000..000099}.tar"``): ``file``, ``pipe:``, ``http(s)`` open as
+            webdataset opens them, any other scheme through fsspec (``pip install 'rgbt[fsspec]'`` and
+            its backend: ``s3fs``, ``gcsfs``, ``adlfs``).
         shuffle: size of the sample shuffle buffer (0: no shuffling; shards are shuffled too then).
         resampled: draw shards at random with replacement (an endless stream; set ``epoch_length``).
         epoch_length: samples per epoch *per DataLoader worker process* (``with_epoch``); with
@@ -94,7 +114,8 @@ def shard_pipeline(source: str | Path | Iterable[str | Path], *, shuffle: int = 
             stages.append(wds.split_by_node)
         if split_by_worker:
             stages.append(wds.split_by_worker)
-    stages.append(wds.tarfile_to_samples(handler=wds.reraise_exception))
+    stages += [_open_streams, partial(wds.tariterators.tar_file_expander, handler=wds.reraise_exception),
+               partial(wds.tariterators.group_by_keys, handler=wds.reraise_exception)]
     if shuffle:
         stages.append(wds.shuffle(shuffle, seed=seed))
     stages.append(wds.map(_decode))
