@@ -86,6 +86,17 @@ def test_killed_worker_is_retried_nothing_lost_or_doubled(data, local_reference,
     assert not hidden_files(tmp_path / "out")  # the killed attempt's temporary file is gone
 
 
+def test_ray_engine_uploads_to_an_fsspec_folder(data, local_reference, ray_local, tmp_path):
+    """Each task writes its shard locally and uploads it through fsspec (its "local://" file system here, as s3fs
+    or gcsfs would to a bucket): the same bytes."""
+    pytest.importorskip("fsspec", reason="fsspec is not installed (pip install 'rgbt[fsspec]')")
+    res = export_dataset(six_samples(data), f"local://{tmp_path}/out", samples_per_shard=2, engine="ray",
+                         progress=False)
+    assert res.complete and res.shards_written == ["shard-000000.tar", "shard-000001.tar", "shard-000002.tar"]
+    assert shard_shas(tmp_path / "out") == shard_shas(local_reference)
+    assert read_export_manifest(tmp_path / "out")["samples"] == read_export_manifest(local_reference)["samples"]
+
+
 def test_ray_data_read_webdataset_yields_the_samples(data, local_reference, ray_local):
     ds = six_samples(data)
     rows = ray.data.read_webdataset(str(local_reference), file_extensions=["tar"]).take_all()

@@ -11,12 +11,17 @@ from rgbt.export import dataset_for_export, export_dataset
 from rgbt.export.distributed import ENGINES
 from rgbt.export.encode import IMAGE_DTYPES
 from rgbt.export.layouts import LAYOUTS, export_layout, parse_split
-from rgbt.export.urls import local_path
+from rgbt.export.urls import is_url, local_path
 
 
 def _path(text: str) -> Path:
     """A path argument: a local path or a ``file://`` URL (``rgbt.export.urls.local_path``)."""
     return local_path(text, "a path")
+
+
+def _out(text: str) -> Path | str:
+    """The export folder: a local path, a ``file://`` URL, or an fsspec URL (``s3://...``) kept as text."""
+    return text if is_url(text) and not text.lower().startswith("file://") else local_path(text, "the export folder")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -37,7 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src.add_argument("--ignore-index", type=int, default=255,
                      help="mask label of pixels outside the valid region, 0..65535 (default 255)")
     out = p.add_argument_group("output")
-    out.add_argument("--out", type=_path, required=True, help="output folder for the shards and manifest.json")
+    out.add_argument("--out", type=_out, required=True,
+                     help="output folder for the shards and manifest.json: a path, file:// URL, or an fsspec URL "
+                     "(s3://bucket/prefix, gs://...; needs fsspec and its backend: pip install 'rgbt[fsspec]' s3fs)")
     out.add_argument("--samples-per-shard", type=int, default=100, help="samples per tar shard (default 100)")
     out.add_argument("--format", choices=LAYOUTS, default="webdataset",
                      help="webdataset: tar shards + manifest (default); mfnet: images/ (4-channel R, G, B, T PNGs), "

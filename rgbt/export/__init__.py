@@ -40,7 +40,8 @@ Modules: ``plan`` (the plan, which shards a job writes), ``inputs`` (the dataset
 job lock: one export at a time per set of shards), ``folder`` (what a folder holds), ``manifest`` (the JSON
 export manifest), ``reader`` (reading back, ``verify=True``), ``verify`` (a folder against its manifest),
 ``run`` (``export_dataset``), ``shard`` (one shard and its record, on any engine), ``distributed`` (the
-Ray engine), ``urls`` (paths and ``file://`` URLs), ``training`` (``shard_pipeline``), ``layouts``
+Ray engine), ``urls`` (paths and URLs), ``store`` and ``remote`` (an export folder on an fsspec URL such
+as ``s3://``: shards uploaded whole, no job lock), ``training`` (``shard_pipeline``), ``layouts``
 (``export_layout``).
 """
 

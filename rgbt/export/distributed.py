@@ -19,8 +19,8 @@ Failures:
   any engine) keeps them and redoes the rest; the manifest is written once, by the driver, at the end;
 - an error in a task (a bad setting, a bug) stops the export with that error; finished shards stay.
 
-The export folder must be one that every node can write (a shared file system or a mount), as a local
-path or ``file://`` URL (``rgbt.export.urls``).
+The export folder is one that every node can write: a shared file system or a mount (a local path or
+``file://`` URL), or an fsspec URL (``s3://``, ``gs://``: each task uploads its shard, ``rgbt.export.store``).
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from typing import Any
 import rgbt
 from rgbt.export.plan import _shard_range
 from rgbt.export.shard import write_one_shard
+from rgbt.export.store import _Store
 from rgbt.utils import optional_import
 
 __all__ = ["ENGINES", "MAX_RETRIES"]
@@ -41,10 +42,11 @@ ENGINES = ("local", "ray")
 MAX_RETRIES = 3  # attempts after a worker process died (killed, out of memory, its node lost)
 
 
-def _shard_task(dataset: Any, out: str, k: int, inputs: list[dict[str, Any]], plan_hash: str,
+def _shard_task(dataset: Any, out: str | _Store, k: int, inputs: list[dict[str, Any]], plan_hash: str,
                 samples_per_shard: int, dtype: str) -> dict[str, Any]:
-    """One Ray task: write shard ``k`` and its record; returns the record."""
-    return write_one_shard(dataset, Path(out), k, inputs, plan_hash, samples_per_shard, dtype)
+    """One Ray task: write shard ``k`` and its record (a local path, or an fsspec store); returns the record."""
+    return write_one_shard(dataset, out if isinstance(out, _Store) else Path(out), k, inputs, plan_hash,
+                           samples_per_shard, dtype)
 
 
 def _runtime_env() -> dict[str, Any]:
@@ -74,7 +76,7 @@ def _cause(ray: Any, error: BaseException) -> BaseException:
     return error
 
 
-def _write_pending_ray(dataset: Any, out: Path, plan: dict[str, Any], inputs: list[dict[str, Any]],
+def _write_pending_ray(dataset: Any, out: Path | _Store, plan: dict[str, Any], inputs: list[dict[str, Any]],
                        pending: list[int], bar: Any, *, dtype: str, samples_per_shard: int,
                        address: str | None) -> Iterator[dict[str, Any]]:
     """Write the ``pending`` shards as Ray tasks; yields each record (in shard order) once all are written.
@@ -89,7 +91,8 @@ def _write_pending_ray(dataset: Any, out: Path, plan: dict[str, Any], inputs: li
     try:
         task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(_shard_task)
         ds_ref, inputs_ref = ray.put(dataset), ray.put(inputs)
-        refs = {task.remote(ds_ref, str(out), k, inputs_ref, plan["plan_hash"], samples_per_shard, dtype): k
+        where = out if isinstance(out, _Store) else str(out)
+        refs = {task.remote(ds_ref, where, k, inputs_ref, plan["plan_hash"], samples_per_shard, dtype): k
                 for k in pending}
         records: dict[int, dict[str, Any]] = {}
         try:

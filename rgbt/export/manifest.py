@@ -31,53 +31,58 @@ def write_manifest(out_dir: str | Path) -> dict[str, Any]:
         if plan is None:
             raise ExportError(f"{out}: no export plan (index/plan.json); not an rgbt export folder")
         records, _, _ = _existing(out)
-        inputs = plan["inputs"]
-        shards, samples, skipped, missing = [], [], [], []
-        encodings: dict[str, Any] = {}
-        for k in range(plan["total_shards"]):
-            rec = records.get(k)
-            if not _finished(out, k, rec, plan["plan_hash"]):
-                missing.append(SHARD_PATTERN.format(k))
-                continue
-            assert rec is not None
-            shards.append({"name": rec["shard"], "index": k, "samples": len(rec["samples"]), "bytes": rec["bytes"],
-                           "sha256": rec["sha256"]})
-            for s in rec["samples"]:
-                src = inputs[s["index"]]
-                samples.append({**{x: src[x] for x in ("rgb", "thermal", "mask", "distance_m") if x in src},
-                                "key": s["key"], "index": s["index"], "shard": rec["shard"]})
-            skipped.extend(rec["skipped"])
-            for e in rec.get("encodings", []):
-                encodings.setdefault(json.dumps(e, sort_keys=True), e)
-        settings = plan["settings"]
-        version = int(settings.get("format_version", 1))
-        src = _read_text(out / "index" / "calibration_source.txt")
-        manifest = {
-            "schema": EXPORT_SCHEMA,
-            "plan_hash": plan["plan_hash"],
-            "complete": not missing,
-            "num_samples": len(samples),
-            "num_inputs": plan["num_inputs"],
-            "num_skipped": len(plan["skipped_inputs"]) + len(skipped),
-            "total_shards": plan["total_shards"],
-            "samples_per_shard": settings["samples_per_shard"],
-            "shard_pattern": (f"shard-{{{0:06d}..{plan['total_shards'] - 1:06d}}}.tar"
-                              if plan["total_shards"] else None),
-            "format_version": version,
-            "files": _files(version, settings["image_dtype"]),
-            "encoding": ({"dtype": settings["image_dtype"], "decode": _DECODE,
-                          "used": [encodings[k] for k in sorted(encodings)]} if version >= 2 else None),
-            "calibration": {"hash": settings.get("calibration_hash"),
-                            "file": "calibration.json" if (out / "calibration.json").exists() else None,
-                            "source": src},
-            "settings": settings,
-            "shards": shards,
-            "missing_shards": missing,
-            "samples": samples,
-            "skipped": [*plan["skipped_inputs"], *skipped],
-        }
+        finished = {k: rec for k, rec in records.items() if _finished(out, k, rec, plan["plan_hash"])}
+        manifest = _manifest_of(plan, finished, (out / "calibration.json").exists(),
+                                _read_text(out / "index" / "calibration_source.txt"))
         _atomic_write(out / "manifest.json", json.dumps(jsonable(manifest), indent=1).encode())
     return manifest
+
+
+def _manifest_of(plan: dict[str, Any], finished: dict[int, dict[str, Any]], has_calibration: bool,
+                 calibration_source: str | None) -> dict[str, Any]:
+    """The manifest of a plan whose shards ``finished`` (shard number -> record) are written."""
+    inputs = plan["inputs"]
+    shards, samples, skipped, missing = [], [], [], []
+    encodings: dict[str, Any] = {}
+    for k in range(plan["total_shards"]):
+        rec = finished.get(k)
+        if rec is None:
+            missing.append(SHARD_PATTERN.format(k))
+            continue
+        shards.append({"name": rec["shard"], "index": k, "samples": len(rec["samples"]), "bytes": rec["bytes"],
+                       "sha256": rec["sha256"]})
+        for s in rec["samples"]:
+            src = inputs[s["index"]]
+            samples.append({**{x: src[x] for x in ("rgb", "thermal", "mask", "distance_m") if x in src},
+                            "key": s["key"], "index": s["index"], "shard": rec["shard"]})
+        skipped.extend(rec["skipped"])
+        for e in rec.get("encodings", []):
+            encodings.setdefault(json.dumps(e, sort_keys=True), e)
+    settings = plan["settings"]
+    version = int(settings.get("format_version", 1))
+    return {
+        "schema": EXPORT_SCHEMA,
+        "plan_hash": plan["plan_hash"],
+        "complete": not missing,
+        "num_samples": len(samples),
+        "num_inputs": plan["num_inputs"],
+        "num_skipped": len(plan["skipped_inputs"]) + len(skipped),
+        "total_shards": plan["total_shards"],
+        "samples_per_shard": settings["samples_per_shard"],
+        "shard_pattern": (f"shard-{{{0:06d}..{plan['total_shards'] - 1:06d}}}.tar"
+                          if plan["total_shards"] else None),
+        "format_version": version,
+        "files": _files(version, settings["image_dtype"]),
+        "encoding": ({"dtype": settings["image_dtype"], "decode": _DECODE,
+                      "used": [encodings[k] for k in sorted(encodings)]} if version >= 2 else None),
+        "calibration": {"hash": settings.get("calibration_hash"),
+                        "file": "calibration.json" if has_calibration else None, "source": calibration_source},
+        "settings": settings,
+        "shards": shards,
+        "missing_shards": missing,
+        "samples": samples,
+        "skipped": [*plan["skipped_inputs"], *skipped],
+    }
 
 
 _DECODE = ("value = (stored - offset) / divisor in float32, per member, with the sample json's "

@@ -8,6 +8,7 @@ then read, encode and write this job's pending shards one by one, each shard's r
 from __future__ import annotations
 
 import contextlib
+import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -26,7 +27,9 @@ from rgbt.export.inputs import _describe_inputs, _strict
 from rgbt.export.lock import job_lock
 from rgbt.export.manifest import write_manifest
 from rgbt.export.plan import _TMP_RE, SHARD_PATTERN, _dumps, _plan_of, _shard_range, shards_of_job
-from rgbt.export.shard import _save_record, _write_shard
+from rgbt.export.remote import _prepare_store, _store_of, _write_store_plan_files, write_store_manifest
+from rgbt.export.shard import _publish, _save_record, _write_shard
+from rgbt.export.store import _Store
 from rgbt.export.urls import local_path
 from rgbt.export.writer import _atomic_write
 from rgbt.utils.loader import pass_through
@@ -38,8 +41,8 @@ __all__ = ["ExportResult", "export_dataset"]
 class ExportResult:
     """What one export job did. ``exit_code``: 3 when anything in this job's part was skipped, else 0."""
 
-    out_dir: Path
-    manifest: Path
+    out_dir: Path | str  # a str for an fsspec URL
+    manifest: Path | str
     shards_written: list[str] = field(default_factory=list)
     shards_resumed: list[str] = field(default_factory=list)
     samples_written: int = 0
@@ -87,7 +90,8 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
         dataset: a map-style dataset of sample dicts (``RGBTDataset``; its ``samples`` and
             ``calibration`` name the inputs and the calibration in the manifest). Apply no random
             augmentation here: the shards are the registered data.
-        out_dir: the export folder (created): a path or a ``file://`` URL.
+        out_dir: the export folder (created): a path, a ``file://`` URL, or an fsspec URL (``s3://``,
+            ``gs://``, ... with its backend installed: ``rgbt.export.store``; no job lock there).
         samples_per_shard: samples per tar shard (about 1.6 MB each for a 640x512 compact sample with
             16-bit thermal, 5.2 MB as float32).
         num_shards, shard_index: split the work into ``num_shards`` independent jobs; this one writes
@@ -133,8 +137,9 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
     job = _Job(samples_per_shard, num_shards, shard_index, workers, resume, overwrite,
                _pick_dtype(dtype, image_dtype), progress, mp_context, engine, ray_address)
     _check_settings(job)
-    out = local_path(out_dir, "the export folder")
-    if out.exists() and not out.is_dir():
+    store = _store_of(out_dir)
+    out = local_path(out_dir, "the export folder") if store is None else None
+    if out is not None and out.exists() and not out.is_dir():
         raise ExportError(f"{out}: exists and is not a folder")
     t0 = time.perf_counter()
     dataset = _strict(dataset)
@@ -142,6 +147,9 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
     _check_ignore_index(dataset, inputs)
     plan = _plan_of(dataset, inputs, samples_per_shard, job.dtype, skipped_inputs, settings or {})
     mine = shards_of_job(plan["total_shards"], num_shards, shard_index)
+    if store is not None:
+        return _export_to_store(dataset, store, plan, inputs, mine, job, calibration_source, t0)
+    assert out is not None
     result = ExportResult(out, out / "manifest.json")
     with job_lock(out, plan, num_shards, shard_index) as lock:
         result.notes.extend(lock.notes)
@@ -160,25 +168,49 @@ def _pick_dtype(dtype: str | None, image_dtype: str | None) -> str:
     return dtype or image_dtype or "compact"
 
 
+def _export_to_store(dataset: Any, store: _Store, plan: dict[str, Any], inputs: list[dict[str, Any]], mine: list[int],
+                     job: _Job, calibration_source: str | Path | None, t0: float) -> ExportResult:
+    """``export_dataset`` into an fsspec folder (``rgbt.export.store``): no job lock, shards uploaded whole."""
+    result = ExportResult(store.url, f"{store.url}/manifest.json")
+    result.notes.append(f"{store.url}: no job lock on an object store; run one export job per set of shards there "
+                        "at a time")
+    records, done_mine = _prepare_store(store, plan, mine, job.num_shards, job.shard_index, job.resume,
+                                        job.overwrite, result.notes)
+    _write_store_plan_files(store, plan, dataset, calibration_source)
+    _write_all(dataset, store, plan, inputs, mine, records, done_mine, result, job)
+    result.skipped = [*plan["skipped_inputs"], *result.skipped]
+    result.seconds = time.perf_counter() - t0
+    result.complete = bool(write_store_manifest(store)["complete"])
+    return result
+
+
 def _run_job(dataset: Any, out: Path, plan: dict[str, Any], inputs: list[dict[str, Any]], mine: list[int],
              result: ExportResult, job: _Job, calibration_source: str | Path | None) -> None:
     """Check the folder, write the plan files and this job's pending shards (the job lock is held)."""
     records, done_mine = _prepare_folder(out, plan, mine, job.num_shards, job.shard_index, job.resume, job.overwrite,
                                          result.notes)
     _write_plan_files(out, plan, dataset, calibration_source)
+    _write_all(dataset, out, plan, inputs, mine, records, done_mine, result, job)
 
+
+def _write_all(dataset: Any, out: Path | _Store, plan: dict[str, Any], inputs: list[dict[str, Any]], mine: list[int],
+               records: dict[int, dict[str, Any]], done_mine: list[int], result: ExportResult, job: _Job) -> None:
+    """Write this job's pending shards on its engine (a progress bar in this process) and count them."""
     pending = [k for k in mine if job.overwrite or k not in done_mine]
     result.shards_resumed = [SHARD_PATTERN.format(k) for k in mine if k not in pending]
     for k in mine:
         if k not in pending:
             result.skipped.extend(records[k].get("skipped", []))
-    desc = f"export {out.name}" + (f" [{job.shard_index}/{job.num_shards}]" if job.num_shards > 1 else "")
+    name = out.url.rsplit("/", 1)[-1] if isinstance(out, _Store) else out.name
+    desc = f"export {name}" + (f" [{job.shard_index}/{job.num_shards}]" if job.num_shards > 1 else "")
     bar = tqdm(total=sum(len(_shard_range(k, len(inputs), job.samples_per_shard)) for k in pending), desc=desc,
                unit="sample", disable=not job.progress, dynamic_ncols=True)
     try:
         if job.engine == "ray":
             records_out = _write_pending_ray(dataset, out, plan, inputs, pending, bar, dtype=job.dtype,
                                              samples_per_shard=job.samples_per_shard, address=job.ray_address)
+        elif isinstance(out, _Store):
+            records_out = _write_pending_to_store(dataset, out, plan, inputs, pending, bar, job)
         else:
             records_out = _write_pending(dataset, out, plan, inputs, pending, bar, job)
         for record in records_out:
@@ -270,11 +302,20 @@ def _write_plan_files(out: Path, plan: dict[str, Any], dataset: Any, calibration
         _atomic_write(out / "index" / "calibration_source.txt", str(calibration_source).encode())
 
 
+def _write_pending_to_store(dataset: Any, store: _Store, plan: dict[str, Any], inputs: list[dict[str, Any]],
+                            pending: list[int], bar: Any, job: _Job) -> Iterator[dict[str, Any]]:
+    """The local engine into a store: each shard written to a local temporary folder, then uploaded."""
+    with tempfile.TemporaryDirectory(prefix="rgbt-export-") as tmp:
+        yield from _write_pending(dataset, Path(tmp), plan, inputs, pending, bar, job,
+                                  publish=lambda record: _publish(store, Path(tmp), record))
+
+
 def _write_pending(dataset: Any, out: Path, plan: dict[str, Any], inputs: list[dict[str, Any]], pending: list[int],
-                   bar: Any, job: _Job) -> Iterator[dict[str, Any]]:
+                   bar: Any, job: _Job, publish: Any = None) -> Iterator[dict[str, Any]]:
     """Read and encode the samples of the ``pending`` shards in order (in ``workers`` processes) and write them.
 
-    Yields each shard's record once the shard and its record are written.
+    Yields each shard's record once the shard and its record are written (``publish(record)`` instead of
+    writing the record into ``out``: the store's upload).
     """
     per = job.samples_per_shard
     n = len(inputs)
@@ -288,7 +329,10 @@ def _write_pending(dataset: Any, out: Path, plan: dict[str, Any], inputs: list[d
     try:
         for k in pending:
             record = _write_shard(out, k, _shard_range(k, n, per), stream, inputs, plan["plan_hash"], bar)
-            _save_record(out, record)
+            if publish is None:
+                _save_record(out, record)
+            else:
+                publish(record)
             yield record
     finally:
         del stream

@@ -9,12 +9,14 @@ A shard is therefore finished exactly when its record and a tar of the record's 
 from __future__ import annotations
 
 import contextlib
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from rgbt.export.encode import _Encoded, _Encoder
 from rgbt.export.plan import _TMP_RE, EXPORT_SCHEMA, SHARD_PATTERN, _dumps, _shard_range
+from rgbt.export.store import _Store
 from rgbt.export.writer import _atomic_write, _ShardWriter
 
 __all__: list[str] = []
@@ -75,16 +77,30 @@ def _clear_temps(out: Path, k: int) -> None:
                         f.unlink()
 
 
-def write_one_shard(dataset: Any, out: Path, k: int, inputs: list[dict[str, Any]], plan_hash: str,
+def _publish(store: _Store, local: Path, record: dict[str, Any]) -> None:
+    """Upload a shard written into the local folder ``local``, then its record (fsspec export folders)."""
+    store.upload(local / record["shard"], record["shard"])
+    store.write(f"index/shard-{record['index']:06d}.json", _dumps(record))
+    (local / record["shard"]).unlink()
+
+
+def write_one_shard(dataset: Any, out: Path | _Store, k: int, inputs: list[dict[str, Any]], plan_hash: str,
                     samples_per_shard: int, dtype: str) -> dict[str, Any]:
     """Read, encode and write tar shard ``k`` and its record in this process (one Ray task); returns the record.
 
     Leftovers of an earlier, killed attempt at the same shard are removed first, so a retried task
-    leaves exactly one shard behind.
+    leaves exactly one shard behind. ``out`` is a local folder or an fsspec ``_Store`` (the shard is
+    written to a local temporary folder, then uploaded).
     """
-    _clear_temps(out, k)
     indices = _shard_range(k, len(inputs), samples_per_shard)
     encoder = _Encoder(dataset, [r["key"] for r in inputs], dtype)
-    record = _write_shard(out, k, indices, (encoder[i] for i in indices), inputs, plan_hash, _NoBar())
+    stream = (encoder[i] for i in indices)
+    if isinstance(out, _Store):
+        with tempfile.TemporaryDirectory(prefix="rgbt-shard-") as tmp:
+            record = _write_shard(Path(tmp), k, indices, stream, inputs, plan_hash, _NoBar())
+            _publish(out, Path(tmp), record)
+        return record
+    _clear_temps(out, k)
+    record = _write_shard(out, k, indices, stream, inputs, plan_hash, _NoBar())
     _save_record(out, record)
     return record

@@ -31,7 +31,9 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from rgbt.errors import ExportError
 from rgbt.export.reader import decode_sample, shard_paths
+from rgbt.export.store import _Store
 from rgbt.export.urls import is_url
 from rgbt.utils import optional_import
 
@@ -39,7 +41,13 @@ __all__ = ["shard_pipeline", "shard_urls", "to_training_sample"]
 
 
 def shard_urls(source: str | Path | Iterable[str | Path]) -> list[str] | str:
-    """What ``shard_pipeline`` reads: an export folder's shards, a brace pattern or URL as given, or a list."""
+    """What ``shard_pipeline`` reads: an export folder's shards (a path or a URL: the shards its manifest lists),
+    a brace pattern or shard URL as given, or a list."""
+    if isinstance(source, str) and is_url(source) and "{" not in source and not source.endswith(".tar"):
+        manifest = _Store(source).read_json("manifest.json")  # an export folder URL: the shards its manifest lists
+        if manifest is None:
+            raise ExportError(f"{source}: no readable manifest.json there; give the shards' URLs or a brace pattern")
+        return [f"{source.rstrip('/')}/{s['name']}" for s in manifest.get("shards", [])]
     if isinstance(source, str) and (is_url(source) or "{" in source):
         return source  # "s3://b/out/shard-{000000..000099}.tar": webdataset expands and opens it
     if isinstance(source, (str, Path)):

@@ -1,11 +1,10 @@
-"""Where an export reads and writes: local paths and fsspec URLs.
+"""Where an export reads and writes: local paths and URLs.
 
-The export folder and the input folders are local paths or ``file://`` URLs (resolved to local paths, so
-the job lock, atomic renames and resume work as on any local or shared disk). Object stores (``s3://``,
-``gs://``) have no atomic rename and no exclusive create, which the export's bookkeeping relies on: mount
-them (s3fs-fuse, gcsfuse, a cluster's shared file system) and pass the mount path, or export to a local
-folder and copy the finished shards up (they are immutable files: ``fsspec``'s ``put`` or ``gsutil cp``).
-Readers take URLs directly: ``shard_pipeline("s3://bucket/out/shard-{000000..000099}.tar")`` opens them
+Input folders and files (``--rgb``, ``--thermal``, ``--masks``, ``--manifest``, ``--calibration``) are local
+paths or ``file://`` URLs: the dataset reads local files (mount a bucket to read from it). The export folder
+is a local path, a ``file://`` URL (resolved to a local path: the job lock, atomic renames and resume work as
+on any local or shared disk), or an fsspec URL (``s3://``, ``gs://``, ...; ``rgbt.export.store``: shards
+uploaded whole, no job lock). Readers take URLs too: ``shard_pipeline("s3://bucket/out")`` opens them
 through fsspec where its backend (``s3fs``, ``gcsfs``) is installed, and ``ray.data.read_webdataset``
 reads them with pyarrow's file systems.
 """
@@ -40,6 +39,5 @@ def local_path(source: str | Path, what: str) -> Path:
     parsed = urlparse(str(source))
     if parsed.scheme == "file" and parsed.netloc in ("", "localhost"):
         return Path(unquote(parsed.path))
-    raise ExportError(f"{source}: {what} must be a local path or a file:// URL ({parsed.scheme}:// has no atomic "
-                      "rename for the export's bookkeeping); mount the bucket (s3fs-fuse, gcsfuse) and pass the "
-                      "mount path, or export locally and copy the finished shards up")
+    raise ExportError(f"{source}: {what} must be a local path or a file:// URL (the dataset and the layouts read and "
+                      "write local files); mount the bucket (s3fs-fuse, gcsfuse) and pass the mount path")
