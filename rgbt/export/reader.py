@@ -30,6 +30,7 @@ from rgbt.errors import ExportError, ShardChecksumError, ShardError
 from rgbt.export.folder import _mismatch
 from rgbt.export.manifest import read_export_manifest
 from rgbt.export.plan import _SHARD_RE
+from rgbt.export.urls import is_url, local_path
 
 __all__ = ["decode_sample", "iter_shards", "load_shard", "shard_paths"]
 
@@ -39,9 +40,15 @@ _NPY_DTYPES = ("uint8", "uint16", "float16", "float32")
 
 
 def shard_paths(source: str | Path | Iterable[str | Path]) -> list[Path]:
-    """Tar shards of an export folder (those its manifest lists, else ``shard-*.tar``), a tar, or a list."""
+    """Tar shards of an export folder (those its manifest lists, else ``shard-*.tar``), a tar, or a list.
+
+    Local paths and ``file://`` URLs; read other URLs (``s3://``) with ``shard_pipeline`` or Ray Data.
+    """
     if isinstance(source, (str, Path)):
-        p = Path(source)
+        if is_url(source) and not str(source).lower().startswith("file://"):
+            raise ShardError(f"{source}: iter_shards reads local files; read URLs with rgbt.export.shard_pipeline "
+                             "(fsspec) or ray.data.read_webdataset")
+        p = local_path(source, "the shards")
         if p.is_dir():
             if (p / "manifest.json").exists():
                 return [p / s["name"] for s in read_export_manifest(p)["shards"]]
