@@ -37,6 +37,7 @@ __all__ = ["decode_sample", "iter_shards", "load_shard", "shard_paths"]
 _GLOBAL_RE = re.compile(r"GLOBAL ([\w.]+)")
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 _NPY_DTYPES = ("uint8", "uint16", "float16", "float32")
+_NPY_HEADERS: dict[bytes, tuple[np.dtype, tuple[int, ...]]] = {}  # npy header -> (dtype, shape), per process
 
 
 def shard_paths(source: str | Path | Iterable[str | Path]) -> list[Path]:
@@ -116,10 +117,42 @@ def _decode_meta(meta: Any, where: str) -> dict[str, Any]:
     return meta
 
 
+def _plain_npy(data: Any) -> np.ndarray | None:
+    """A version-1.0 ``.npy`` of one of ``_NPY_DTYPES`` as a view of ``data`` (no copy, no pickle); None otherwise.
+
+    The header (a dict literal) is parsed by numpy once per distinct header: the shards of one export
+    repeat a handful of them. Anything else goes to ``np.load(..., allow_pickle=False)``.
+    """
+    if not isinstance(data, bytes) or len(data) < 10 or data[:8] != b"\x93NUMPY\x01\x00":
+        return None
+    end = 10 + int.from_bytes(data[8:10], "little")
+    key = data[10:end]
+    hit = _NPY_HEADERS.get(key)
+    if hit is None:
+        try:
+            fp = io.BytesIO(data[:end])
+            np.lib.format.read_magic(fp)
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fp)
+        except ValueError:
+            return None
+        if fortran or dtype.name not in _NPY_DTYPES or dtype.byteorder == ">":
+            return None
+        hit = (dtype, tuple(shape))
+        if len(_NPY_HEADERS) < 256:
+            _NPY_HEADERS[key] = hit
+    dtype, shape = hit
+    count = int(np.prod(shape)) if shape else 1
+    if len(data) - end != count * dtype.itemsize:
+        return None
+    return np.frombuffer(data, dtype, count, offset=end).reshape(shape)
+
+
 def _load_npy(data: Any, where: str) -> np.ndarray:
     """A ``.npy`` member read with ``allow_pickle=False`` (an object array or pickle inside is refused)."""
     if isinstance(data, np.ndarray):  # already decoded (webdataset, Ray Data: both load .npy without pickles)
         arr = data
+    elif (plain := _plain_npy(data)) is not None:
+        arr = plain
     else:
         try:
             arr = np.load(io.BytesIO(data), allow_pickle=False)
