@@ -317,11 +317,41 @@ def main(argv: list[str] | None = None) -> int:
 
 
 # ---------------------------------------------------------------------------------------------- export and reading
-def _timed_export(ds: RGBTDataset, out: Path, **kw: Any) -> float:
-    t0 = time.perf_counter()
+def _tree_cpu_s() -> float:
+    """CPU seconds of this process, its finished children and every live descendant (DataLoader workers, a local
+    Ray's raylet and workers): what an export costs, whichever processes do the work."""
+    import resource
+
+    ticks = os.sysconf("SC_CLK_TCK")
+    parent: dict[int, int] = {}
+    cpu: dict[int, float] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            fields = stat[stat.rfind(")") + 2:].split()
+            parent[int(d.name)] = int(fields[1])
+            cpu[int(d.name)] = (int(fields[11]) + int(fields[12])) / ticks
+    me, total = os.getpid(), 0.0
+    for pid in cpu:
+        p = pid
+        while p > 1 and p != me:
+            p = parent.get(p, 0)
+        if p == me and pid != me:
+            total += cpu[pid]
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    done = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return total + own.ru_utime + own.ru_stime + done.ru_utime + done.ru_stime
+
+
+def _timed_export(ds: RGBTDataset, out: Path, **kw: Any) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of every process involved) of one export."""
+    t0, c0 = time.perf_counter(), _tree_cpu_s()
     res = export_dataset(ds, out, progress=False, **kw)
     assert res.samples_written == len(ds), res.skipped
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _tree_cpu_s() - c0
 
 
 def _read_rate(out: Path, reader: str, repeats: int = 3) -> dict[str, float]:
@@ -388,16 +418,20 @@ def export_benchmark(args: argparse.Namespace) -> int:
         # every engine --rounds times, interleaved, the best run each (the machine is shared: the minimum is
         # the run least slowed by others); the cost per sample beyond a small export's (worker start, plan,
         # manifest) is the steady-state rate a long export runs at
-        best: dict[str, float] = {}
-        best_small: dict[str, float] = {}
+        best: dict[str, tuple[float, float]] = {}
+        best_small: dict[str, tuple[float, float]] = {}
         for r in range(args.rounds):
             for name, kw in runs.items():
-                t = _timed_export(ds16, root / f"{name}_{r}", **kw)
-                best[name] = min(best.get(name, t), t)
-                t = _timed_export(small, root / f"{name}_small_{r}", **kw)
-                best_small[name] = min(best_small.get(name, t), t)
-        times = best
-        marginal = {k: (best[k] - best_small[k]) / (n - len(small)) for k in best}
+                big_t, small_t = _timed_export(ds16, root / f"{name}_{r}", **kw), _timed_export(
+                    small, root / f"{name}_small_{r}", **kw)
+                best[name] = tuple(min(a, b) for a, b in zip(best.get(name, big_t), big_t, strict=True))
+                best_small[name] = tuple(min(a, b) for a, b in zip(best_small.get(name, small_t), small_t,
+                                                                     strict=True))
+        times = {k: v[0] for k, v in best.items()}
+        marginal = {k: (best[k][0] - best_small[k][0]) / (n - len(small)) for k in best}
+        cpu_marginal = {k: (best[k][1] - best_small[k][1]) / (n - len(small)) for k in best}
+        res["export_cpu_s"] = {k: v[1] for k, v in best.items()}
+        res["cpu_s_per_sample_marginal"] = cpu_marginal
         for r in range(1, args.rounds):
             for name in runs:
                 for f in (root / f"{name}_{r}", root / f"{name}_small_{r}"):
@@ -412,6 +446,7 @@ def export_benchmark(args: argparse.Namespace) -> int:
         res["export_samples_per_s"] = {k: n / v for k, v in times.items()}
         if "ray_2" in times:
             res["ray_overhead_per_sample"] = marginal["ray_2"] / marginal["local_2"] - 1.0
+            res["ray_cpu_overhead_per_sample"] = cpu_marginal["ray_2"] / cpu_marginal["local_2"] - 1.0
             res["ray_overhead_whole_export"] = times["ray_2"] / times["local_2"] - 1.0
         sizes: dict[str, float] = {}
         for label, ds, dtype in (("compact, 16-bit thermal", ds16, "compact"), ("compact, 8-bit thermal", ds8,
@@ -446,10 +481,12 @@ def _print_export(res: dict[str, Any]) -> None:
           f"thermal -> {w}x{h}), {res['samples_per_shard']} per shard, on {res['cpu_count']} cores:")
     for k, v in res["export_samples_per_s"].items():
         small = 2 * res["samples_per_shard"]
-        print(f"  {k:<8} {v:7.2f} samples/s ({res['export_s'][k]:.1f} s); beyond a {small}-sample export: "
-              f"{res['marginal_s_per_sample'][k] * 1e3:.0f} ms per sample")
+        print(f"  {k:<8} {v:7.2f} samples/s ({res['export_s'][k]:.1f} s wall, {res['export_cpu_s'][k]:.1f} "
+              f"CPU-s); beyond a {small}-sample export: {res['marginal_s_per_sample'][k] * 1e3:.0f} ms wall, "
+              f"{res['cpu_s_per_sample_marginal'][k] * 1e3:.0f} ms CPU per sample")
     if "ray_overhead_per_sample" in res:
-        print(f"  Ray vs local, 2 workers: {res['ray_overhead_per_sample'] * 100:+.1f}% per sample (target <= 10%); "
+        print(f"  Ray vs local, 2 workers, per sample: CPU {res['ray_cpu_overhead_per_sample'] * 100:+.1f}%, wall "
+              f"{res['ray_overhead_per_sample'] * 100:+.1f}% (target <= 10%); "
               f"whole export {res['ray_overhead_whole_export'] * 100:+.1f}%; Ray start + worker warm-up "
               f"{res['ray_start_s']:.1f} s (not counted); same bytes: "
               f"{res['ray_same_bytes']}")

@@ -42,9 +42,23 @@ ENGINES = ("local", "ray")
 MAX_RETRIES = 3  # attempts after a worker process died (killed, out of memory, its node lost)
 
 
-def _shard_task(dataset: Any, out: str | _Store, k: int, inputs: list[dict[str, Any]], plan_hash: str,
-                samples_per_shard: int, dtype: str) -> dict[str, Any]:
-    """One Ray task: write shard ``k`` and its record (a local path, or an fsspec store); returns the record."""
+_IN_WORKER: dict[str, tuple[Any, Any]] = {}  # this worker process's copy of the export's dataset and inputs
+
+
+def _shard_task(refs: list[Any], out: str | _Store, k: int, plan_hash: str, samples_per_shard: int,
+                dtype: str) -> dict[str, Any]:
+    """One Ray task: write shard ``k`` and its record (a local path, or an fsspec store); returns the record.
+
+    ``refs`` holds the object refs of the dataset and the input records (in a list, so Ray does not
+    resolve them for every task): a worker process fetches them once per export and keeps that copy,
+    with the sampling grids it builds, for the export's next shards, as a DataLoader worker does.
+    """
+    key = refs[0].hex()
+    if key not in _IN_WORKER:
+        ray = optional_import("ray", "export --engine ray runs the shards on a Ray cluster")
+        _IN_WORKER.clear()
+        _IN_WORKER[key] = (ray.get(refs[0]), ray.get(refs[1]))
+    dataset, inputs = _IN_WORKER[key]
     return write_one_shard(dataset, out if isinstance(out, _Store) else Path(out), k, inputs, plan_hash,
                            samples_per_shard, dtype)
 
@@ -90,10 +104,9 @@ def _write_pending_ray(dataset: Any, out: Path | _Store, plan: dict[str, Any], i
     started = _connect(ray, address)
     try:
         task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(_shard_task)
-        ds_ref, inputs_ref = ray.put(dataset), ray.put(inputs)
+        shared = [ray.put(dataset), ray.put(inputs)]
         where = out if isinstance(out, _Store) else str(out)
-        refs = {task.remote(ds_ref, where, k, inputs_ref, plan["plan_hash"], samples_per_shard, dtype): k
-                for k in pending}
+        refs = {task.remote(shared, where, k, plan["plan_hash"], samples_per_shard, dtype): k for k in pending}
         records: dict[int, dict[str, Any]] = {}
         try:
             while refs:
