@@ -100,3 +100,14 @@ class WarpInputError(RgbtError, ValueError):
 
 
 # ---- errors added by the detection work (keep this block separate) ----
+
+
+# ---- errors added by the hostile-inputs work (keep this block separate) ----
+__all__ += ["ImageBudgetError"]
+
+
+class ImageBudgetError(ImageReadError):
+    """An image file claims more pixels than the limit, or less data than its claimed size needs.
+
+    Refused from the header, before a pixel is decoded; the message names the file, its size and the limit.
+    """

@@ -13,19 +13,44 @@ need the most faithful scalar the file holds:
 
 ``read_thermal(path, mode)`` picks among these and says in its ``info`` dict what it did.
 
+Every reader checks the size a file claims, from its header, before decoding a pixel (the pixel budget,
+:mod:`~rgbt.io.budget`): over 250 megapixels (``max_pixels=``, ``set_max_image_pixels``,
+``RGBT_MAX_IMAGE_PIXELS``) or less data than that size needs is an ``ImageBudgetError`` naming the file.
+A decoder outside this package calls ``check_pixel_budget(path)`` first (or opens through ``open_pillow``).
+
 Modules: :mod:`~rgbt.io.images` (``read_image``), :mod:`~rgbt.io.jpeg` (marker segments),
+:mod:`~rgbt.io.headers` (sizes from headers), :mod:`~rgbt.io.budget` (the pixel budget),
 :mod:`~rgbt.io.radiometric` (DJI / FLIR raw), :mod:`~rgbt.io.palettes`, :mod:`~rgbt.io.thermal`
 (``read_thermal``). This package only re-exports them.
 """
 
-from rgbt.io.images import IMAGE_SUFFIXES, ImageReadError, read_image
+from rgbt.errors import ImageBudgetError
+from rgbt.io.budget import (
+    DEFAULT_MAX_PIXELS,
+    MAX_PIXELS_ENV,
+    check_pixel_budget,
+    image_size,
+    max_image_pixels,
+    open_pillow,
+    set_max_image_pixels,
+)
+from rgbt.io.images import IMAGE_SUFFIXES, ImageReadError, decode_image, read_image
 from rgbt.io.palettes import PALETTES, infer_palette, palette_lut, palette_to_scalar
 from rgbt.io.radiometric import read_radiometric_jpeg
 from rgbt.io.thermal import THERMAL_MODES, read_thermal
 
 __all__ = [
+    "DEFAULT_MAX_PIXELS",
     "IMAGE_SUFFIXES",
+    "MAX_PIXELS_ENV",
+    "ImageBudgetError",
     "ImageReadError",
+    "check_pixel_budget",
+    "decode_image",
+    "image_size",
+    "max_image_pixels",
+    "open_pillow",
+    "set_max_image_pixels",
     "read_image",
     "read_thermal",
     "read_radiometric_jpeg",

@@ -4,24 +4,29 @@ from __future__ import annotations
 
 import re
 import struct
+from collections.abc import Callable, Iterator
 
-__all__ = ["jpeg_segments", "jpeg_size", "xmp_camera"]
+__all__ = ["SOF_MARKERS", "jpeg_markers", "jpeg_segments", "jpeg_size", "xmp_camera"]
 
 # start-of-frame markers (baseline, progressive, lossless, arithmetic): they carry the image size
-_SOF_MARKERS = (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF)
+SOF_MARKERS = (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF)
 
 
-def jpeg_segments(data: bytes) -> list[tuple[int, bytes]]:
-    """(marker, payload) of every JPEG marker segment before the scan starts ([] for a non-JPEG)."""
-    if data[:2] != b"\xff\xd8":
-        return []
-    out: list[tuple[int, bytes]] = []
+def jpeg_markers(read: Callable[[int, int], bytes], n: int) -> Iterator[tuple[int, int, int]]:
+    """(marker, payload offset, payload length) of every JPEG marker segment up to and including the
+    start of scan; nothing for a non-JPEG.
+
+    ``read(offset, count)`` returns the file's bytes there (fewer at its end) and ``n`` is its length, so
+    a file on disk is walked without reading its metadata segments or its entropy-coded data.
+    """
+    if read(0, 2) != b"\xff\xd8":
+        return
     i = 2
-    n = len(data)
     while i + 4 <= n:
-        if data[i] != 0xFF:
+        head = read(i, 4)
+        if len(head) < 4 or head[0] != 0xFF:
             break
-        marker = data[i + 1]
+        marker = head[1]
         if marker == 0xFF:  # fill byte
             i += 1
             continue
@@ -30,20 +35,25 @@ def jpeg_segments(data: bytes) -> list[tuple[int, bytes]]:
             continue
         if marker == 0xD9:
             break
-        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        (length,) = struct.unpack(">H", head[2:4])
         if length < 2 or i + 2 + length > n:
             break
-        out.append((marker, data[i + 4 : i + 2 + length]))
+        yield marker, i + 4, length - 2
         if marker == 0xDA:  # start of scan: entropy-coded data follows
             break
         i += 2 + length
-    return out
+
+
+def jpeg_segments(data: bytes) -> list[tuple[int, bytes]]:
+    """(marker, payload) of every JPEG marker segment before the scan starts ([] for a non-JPEG)."""
+    return [(marker, data[off : off + length])
+            for marker, off, length in jpeg_markers(lambda o, k: data[o : o + k], len(data))]
 
 
 def jpeg_size(segments: list[tuple[int, bytes]]) -> tuple[int, int] | None:
     """(width, height) from the start-of-frame segment, or None."""
     for marker, payload in segments:
-        if marker in _SOF_MARKERS:
+        if marker in SOF_MARKERS:
             if len(payload) >= 5:
                 h, w = struct.unpack(">HH", payload[1:5])
                 return int(w), int(h)

@@ -11,11 +11,11 @@ import struct
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
-from rgbt.errors import ImageReadError
-from rgbt.io.images import read_file_bytes
+from rgbt.errors import ImageBudgetError, ImageReadError
+from rgbt.io.budget import check_pixel_budget, max_image_pixels
+from rgbt.io.images import imdecode, read_file_bytes
 from rgbt.io.jpeg import jpeg_segments, jpeg_size, xmp_camera
 
 __all__ = ["radiometric_from_bytes", "read_radiometric_jpeg"]
@@ -25,7 +25,14 @@ __all__ = ["radiometric_from_bytes", "read_radiometric_jpeg"]
 _DJI_RAW_SIZES = ((640, 512), (640, 480), (320, 256), (336, 256), (160, 120), (1280, 1024), (384, 288))
 
 
-def _dji_raw(segments: list[tuple[int, bytes]], p: Path) -> tuple[np.ndarray, dict[str, Any]] | None:
+def _within_budget(w: int, h: int, name: str, max_pixels: float | None) -> None:
+    limit = max_image_pixels(max_pixels)
+    if w * h > limit:
+        raise ImageBudgetError(f"{name}: image claims {w}x{h} pixels, over the limit of {int(limit)} pixels")
+
+
+def _dji_raw(segments: list[tuple[int, bytes]], p: Path,
+             max_pixels: float | None = None) -> tuple[np.ndarray, dict[str, Any]] | None:
     app3 = [payload for marker, payload in segments if marker == 0xE3]
     if not app3:
         return None
@@ -38,6 +45,7 @@ def _dji_raw(segments: list[tuple[int, bytes]], p: Path) -> tuple[np.ndarray, di
     candidates += [s for s in _DJI_RAW_SIZES if s not in candidates]
     for w, h in candidates:
         if w * h == n_px and len(payload) == 2 * n_px:
+            _within_budget(w, h, f"{p} (DJI raw thermal image)", max_pixels)
             raw = np.frombuffer(payload, dtype="<u2").reshape(h, w).copy()
             return raw, {
                 "source": "dji_rjpeg",
@@ -51,7 +59,8 @@ def _dji_raw(segments: list[tuple[int, bytes]], p: Path) -> tuple[np.ndarray, di
     )
 
 
-def _flir_raw(segments: list[tuple[int, bytes]], p: Path) -> tuple[np.ndarray, dict[str, Any]] | None:
+def _flir_raw(segments: list[tuple[int, bytes]], p: Path,
+              max_pixels: float | None = None) -> tuple[np.ndarray, dict[str, Any]] | None:
     # FLIR APP1 segments: b"FLIR\0", 0x01, segment index, last index, then a slice of the FFF stream.
     parts = [(payload[6], payload[8:]) for marker, payload in segments
              if marker == 0xE1 and payload.startswith(b"FLIR\x00") and len(payload) > 8]
@@ -80,19 +89,20 @@ def _flir_raw(segments: list[tuple[int, bytes]], p: Path) -> tuple[np.ndarray, d
         w, h = struct.unpack(rbo + "HH", rec[2:6])
         body = rec[32:]
         if body[:8] == b"\x89PNG\r\n\x1a\n":
-            img = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_UNCHANGED)
+            img = imdecode(body, f"{p} (FLIR raw thermal PNG)", max_pixels=max_pixels)
             if img is None:
                 raise ImageReadError(f"{p}: FLIR raw thermal PNG cannot be decoded")
             # FLIR writes little-endian words into a (big-endian) 16-bit PNG: swap them back.
             raw = img.astype(np.uint16).byteswap()
             fmt = "png"
         elif body[:2] in (b"II", b"MM"):
-            img = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_UNCHANGED)
+            img = imdecode(body, f"{p} (FLIR raw thermal TIFF)", max_pixels=max_pixels)
             if img is None:
                 raise ImageReadError(f"{p}: FLIR raw thermal TIFF cannot be decoded")
             raw = img.astype(np.uint16)
             fmt = "tiff"
         else:
+            _within_budget(w, h, f"{p} (FLIR raw thermal record)", max_pixels)
             if len(body) < 2 * w * h:
                 raise ImageReadError(f"{p}: FLIR raw thermal record is truncated ({len(body)} B for {w}x{h})")
             raw = np.frombuffer(body[: 2 * w * h], dtype=rbo + "u2").reshape(h, w).astype(np.uint16)
@@ -104,31 +114,38 @@ def _flir_raw(segments: list[tuple[int, bytes]], p: Path) -> tuple[np.ndarray, d
     raise ImageReadError(f"{p}: FLIR segments found but no raw thermal record in them")
 
 
-def read_radiometric_jpeg(path: str | Path) -> tuple[np.ndarray, dict[str, Any]] | None:
+def read_radiometric_jpeg(path: str | Path, *, max_pixels: float | None = None
+                          ) -> tuple[np.ndarray, dict[str, Any]] | None:
     """The raw thermal array of a radiometric JPEG, or None when the file holds none.
 
     DJI R-JPEG (Mavic 2 Enterprise Advanced and others): the APP3 segments concatenated are the raw
     uint16 little-endian image (640×512 on the M2EA). FLIR R-JPEG: the APP1 ``FLIR`` segments hold an
     FFF stream whose RawData record is a PNG (words byte-swapped), a TIFF or raw uint16.
 
+    The file's and an embedded PNG/TIFF's claimed sizes are checked against the pixel budget
+    (``max_pixels``, see :func:`rgbt.io.max_image_pixels`) before anything is decoded.
+
     Returns:
         ``(raw (H, W) uint16, info)`` with ``info["source"]`` "dji_rjpeg" or "flir_rjpeg", or None.
 
     Raises:
+        ImageBudgetError: the file or its embedded raw image claims too many pixels, or more than its data fills.
         ImageReadError: missing file, or radiometric segments that cannot be decoded.
     """
     p = Path(path)
+    check_pixel_budget(p, max_pixels)
     data = read_file_bytes(p)
-    return radiometric_from_bytes(data, p)
+    return radiometric_from_bytes(data, p, max_pixels=max_pixels)
 
 
-def radiometric_from_bytes(data: bytes, p: Path) -> tuple[np.ndarray, dict[str, Any]] | None:
+def radiometric_from_bytes(data: bytes, p: Path, *, max_pixels: float | None = None
+                           ) -> tuple[np.ndarray, dict[str, Any]] | None:
     """:func:`read_radiometric_jpeg` of a file's bytes already read (``p`` names it in errors)."""
     segments = jpeg_segments(data)
     if not segments:
         return None
     for reader in (_dji_raw, _flir_raw):
-        got = reader(segments, p)
+        got = reader(segments, p, max_pixels)
         if got is not None:
             raw, info = got
             cam = xmp_camera(segments)

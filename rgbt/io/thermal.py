@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from rgbt.errors import ImageReadError, PaletteError
+from rgbt.io.budget import check_pixel_budget
 from rgbt.io.images import decode_image, read_file_bytes
 from rgbt.io.palettes import OFF_PALETTE_TOL, palette_to_scalar
 from rgbt.io.radiometric import radiometric_from_bytes
@@ -58,7 +59,7 @@ def _stats(a: np.ndarray) -> dict[str, Any]:
 
 
 def read_thermal(
-    path: str | Path, mode: str = "auto", *, palette: str | np.ndarray = "auto"
+    path: str | Path, mode: str = "auto", *, palette: str | np.ndarray = "auto", max_pixels: float | None = None
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Read a thermal image as the most faithful scalar (H, W) array the file holds.
 
@@ -78,6 +79,8 @@ def read_thermal(
         mode: one of "auto", "raw", "palette", "grey".
         palette: for colour images, a palette name, "auto", "inferred" or an (L, 3) curve (see
             ``palette_to_scalar``).
+        max_pixels: the pixel limit (default 250 MP, see :func:`rgbt.io.max_image_pixels`), checked on the
+            file's header and on an embedded raw image before anything is decoded.
 
     Returns:
         ``(array, info)``. ``info`` (JSON-friendly) holds ``path``, ``mode``, ``source`` ("dji_rjpeg",
@@ -88,6 +91,7 @@ def read_thermal(
         ``off_palette_fraction``, ``maxval`` (PGM), ``visible_size`` (R-JPEG).
 
     Raises:
+        ImageBudgetError: the file claims more pixels than the limit, or more than its data can fill.
         ImageReadError: missing/undecodable file, or ``mode="raw"`` on a file without raw counts.
         ValueError: unknown mode or palette.
         PaletteError: a colour image whose palette cannot be inferred (fewer than two colours).
@@ -95,11 +99,12 @@ def read_thermal(
     if mode not in THERMAL_MODES:
         raise ValueError(f"unknown thermal read mode {mode!r}; expected one of {', '.join(THERMAL_MODES)}")
     p = Path(path)
+    check_pixel_budget(p, max_pixels)  # from the header on disk, before the file is read whole
     data = read_file_bytes(p)
     info: dict[str, Any] = {"path": str(p), "mode": mode}
 
     if mode in ("auto", "raw"):
-        rad = radiometric_from_bytes(data, p)
+        rad = radiometric_from_bytes(data, p, max_pixels=max_pixels)
         if rad is not None:
             raw, extra = rad
             info.update(extra)
@@ -107,7 +112,7 @@ def read_thermal(
             info["value_range"] = [info["min"], info["max"]]
             return raw, info
 
-    img = decode_image(data, p)
+    img = decode_image(data, p, max_pixels=max_pixels)
     maxval = _pnm_maxval(data)
     if maxval is not None:
         info["maxval"] = maxval
