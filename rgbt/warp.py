@@ -85,15 +85,33 @@ def pixels_to_grid(uv: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return uv * scale - 1.0
 
 
+def _integer_reduction(input_size: tuple[int, int], full_size: tuple[int, int]) -> int | None:
+    """The integer ``s >= 1`` with ``input = ceil(full / s)`` or ``floor(full / s)`` on both axes, else None."""
+    (w, h), (W, H) = input_size, full_size
+    if not (1 <= w <= W and 1 <= h <= H):
+        return None
+    for s in range(max(1, W // (w + 1)), W // max(w - 1, 1) + 2):
+        if w in (W // s, -(-W // s)) and h in (H // s, -(-H // s)):
+            return s
+    return None
+
+
 def input_scale(input_size: tuple[int, int], full_size: tuple[int, int],
-                scale: float | tuple[float, float] | None = None) -> tuple[float, float]:
+                scale: float | tuple[float, float] | None = None, *,
+                reduced_only: bool = False) -> tuple[float, float]:
     """Scale (sx, sy) of an input image relative to the calibrated full-resolution image.
 
     ``scale`` given explicitly wins. Otherwise a size equal to ``ceil(full / s)`` for an integer ``s``
     (what JPEG DCT scaling produces) gives exactly ``1 / s``, and any other size its plain ratio.
 
+    ``reduced_only=True`` (the thermal camera's inputs, whose pixels are measurements, not a photo to
+    resample) accepts only the calibrated size or an exact integer reduction of it: ``ceil`` or ``floor`` of
+    ``full / s`` on both axes for ``s = 2, 3, 4, ...``; the scale is then the same as without the flag. An
+    enlarged or arbitrarily resampled image (a 30000x24000 file for a 640x512 calibration) is refused.
+
     Raises:
-        WarpInputError: the aspect ratio differs from the calibrated image's (a rotated or cropped input).
+        WarpInputError: the aspect ratio differs from the calibrated image's (a rotated or cropped input), or
+            with ``reduced_only`` the size is not the calibrated one nor an exact reduction of it.
     """
     w, h = input_size
     W, H = full_size
@@ -109,6 +127,11 @@ def input_scale(input_size: tuple[int, int], full_size: tuple[int, int],
     if abs(sx / sy - 1.0) > 0.01:
         raise WarpInputError(f"input image is {w}x{h} but the calibration is for {W}x{H}: the aspect ratio "
                          "differs (rotated, cropped or the wrong camera?)")
+    if reduced_only and _integer_reduction((w, h), (W, H)) is None:
+        examples = ", ".join(f"1/{k}: {-(-W // k)}x{-(-H // k)}" for k in (2, 4, 8))
+        raise WarpInputError(f"input image is {w}x{h} but the calibration is for {W}x{H}: neither that size nor "
+                             f"an exact reduction of it ({examples}, ...); an enlarged or resampled image cannot "
+                             "be registered")
     return sx, sy
 
 
@@ -262,8 +285,12 @@ class RGBTWarp(torch.nn.Module):
         return hit
 
     # --- applying it ---------------------------------------------------------------------------------------
-    def _scale(self, camera: str, size: tuple[int, int], scale: float | tuple[float, float] | None):
-        return input_scale(size, self.camera(camera).image_size, scale)
+    def _scale(self, camera: str, size: tuple[int, int], scale: float | tuple[float, float] | None, *,
+               images: bool = True):
+        # thermal images: the calibrated size or an exact integer reduction of it (input_scale's reduced_only);
+        # label images may be drawn at any scale of either camera's frame
+        return input_scale(size, self.camera(camera).image_size, scale,
+                           reduced_only=images and camera == "thermal")
 
     def forward(self, rgb: torch.Tensor, thermal: torch.Tensor, *, rgb_scale: float | tuple[float, float] | None = None,
                 thermal_scale: float | tuple[float, float] | None = None,
@@ -272,7 +299,8 @@ class RGBTWarp(torch.nn.Module):
 
         Args:
             rgb: ``(B, 3, Hr, Wr)`` floating; full resolution or decoded at reduced scale.
-            thermal: ``(B, 1, Ht_in, Wt_in)`` floating, same dtype and device as ``rgb``.
+            thermal: ``(B, 1, Ht_in, Wt_in)`` floating, same dtype and device as ``rgb``; the calibrated size or
+                an exact integer reduction of it (1/2, 1/3, 1/4, ...), else ``WarpInputError``.
             rgb_scale / thermal_scale: the input's scale relative to the calibrated image (e.g. 0.25 for
                 a 1/4 JPEG decode); by default inferred from the input size (see ``input_scale``).
             return_valid: also return the ``(B, 1, Ht, Wt)`` bool mask of output pixels both cameras see.
@@ -280,6 +308,9 @@ class RGBTWarp(torch.nn.Module):
         Returns:
             ``(B, C_rgb + C_thermal, Ht, Wt)`` in the thermal camera's undistorted frame (zeros where an
             input does not reach), and the validity mask when ``return_valid``.
+
+        Raises:
+            WarpInputError: an input's size does not fit its calibration (naming both sizes).
         """
         for name, x in (("rgb", rgb), ("thermal", thermal)):
             if x.ndim != 4:
@@ -340,7 +371,7 @@ class RGBTWarp(torch.nn.Module):
             raise ValueError(f"labels must have shape (H, W) or (B, H, W), got {tuple(t.shape)}")
         self.camera(camera)
         h, w = t.shape[-2:]
-        sc = self._scale(camera, (w, h), scale)
+        sc = self._scale(camera, (w, h), scale, images=False)
         grid, _ = self._grid(camera, (w, h), sc, torch.device("cpu"), torch.float64)
         uv = (grid[0] + 1.0) * torch.tensor([(w - 1) / 2, (h - 1) / 2], dtype=torch.float64)
         # OpenCV convention: pixel i covers [i - 0.5, i + 0.5)
