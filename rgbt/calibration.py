@@ -3,6 +3,16 @@
 Coordinates: pixels follow OpenCV's convention (centre of the top-left pixel is (0, 0)). ``homography.H``
 maps *undistorted full-resolution RGB pixels* to *undistorted thermal pixels*; both undistorted frames
 keep their camera's own camera matrix. Extrinsics: ``X_thermal = R @ X_rgb + t``.
+
+Loading is strict (every failure a ``CalibrationError`` naming the file and the key path, e.g.
+``calibration.json: thermal.image_size must be two positive integers <= 100000 ([width, height]), got [0, 0]``):
+
+- ``image_size``: two integers in 1..100000 (``640.0`` is read as 640; ``640.5``, ``true``, ``1e7`` are not);
+- ``camera_matrix``: 3x3 finite numbers with last row (0, 0, 1), fx and fy within 0.05..100 times the image
+  width (``FOCAL_RANGE``; see there why), principal point finite;
+- ``dist_coeffs``: a flat list of finite numbers, of a length OpenCV reads for the model (``DIST_LENGTHS``);
+- ``extrinsics.R`` 3x3 (a rotation), ``extrinsics.t_m`` 3 numbers, ``homography.H`` 3x3, all finite;
+  ``distance_m`` null (infinity) or a positive number.
 """
 
 from __future__ import annotations
@@ -18,11 +28,14 @@ import cv2
 import numpy as np
 
 from rgbt.errors import CalibrationError
-from rgbt.utils import atomic_write_text, jsonable, read_json_file
+from rgbt.utils import as_int, atomic_write_text, describe, is_real, jsonable, read_json_file, real_array
 
 __all__ = [
     "SCHEMA",
     "CAMERA_MODELS",
+    "DIST_LENGTHS",
+    "FOCAL_RANGE",
+    "MAX_IMAGE_SIDE",
     "CalibrationError",
     "CameraModel",
     "Extrinsics",
@@ -38,6 +51,18 @@ __all__ = [
 SCHEMA = "rgbt.calibration/1"
 CAMERA_MODELS = {"pinhole-radtan": 5, "pinhole-rational": 8, "fisheye": 4}
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+#: Distortion-coefficient counts a calibration file may hold per model (OpenCV's lengths; shorter pinhole
+#: lists are padded with zeros to the model's count).
+DIST_LENGTHS = {"pinhole-radtan": (4, 5, 8, 12, 14), "pinhole-rational": (4, 5, 8, 12, 14), "fisheye": (4,)}
+#: Largest image side (pixels) a calibration file may claim: far above any camera, far below what would
+#: make the warp allocate terabytes.
+MAX_IMAGE_SIDE = 100_000
+#: Plausible focal lengths fx, fy as multiples of the image width. 0.05 admits every fisheye with room to
+#: spare (an equidistant lens seeing 360 degrees across the width has f = W / (2 pi) = 0.16 W) while a focal
+#: length in millimetres (4-50 for a 640-4000 px image) or a placeholder identity matrix is refused; 100 admits
+#: every long lens (0.57 degrees across the width: a 3500 mm lens on a full-frame sensor, a 600 mm one on a
+#: 1/2.3" superzoom).
+FOCAL_RANGE = (0.05, 100.0)
 
 
 def _mat(x: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -135,29 +160,99 @@ class CameraModel:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], name: str = "camera") -> CameraModel:
-        if not isinstance(d, dict):
-            raise CalibrationError(f"{name}: expected an object")
-        missing = [k for k in ("image_size", "camera_matrix", "dist_coeffs") if k not in d]
-        if missing:
-            raise CalibrationError(f"{name}: missing {', '.join(missing)}")
-        known = ("image_size", "camera_matrix", "dist_coeffs", "model", "rms_px", "views_used")
+        """A camera from its JSON object, every value checked (see the module doc).
+
+        Raises:
+            CalibrationError: ``"{name}: <key> ..."`` for a missing key or a wrong value.
+        """
         try:
-            size = d["image_size"]
-            if len(size) != 2:
-                raise CalibrationError("image_size must be [width, height]")
-            return cls(
-                image_size=(int(size[0]), int(size[1])),
-                camera_matrix=d["camera_matrix"],
-                dist_coeffs=d["dist_coeffs"],
-                model=d.get("model", "pinhole-radtan"),
-                rms_px=d.get("rms_px"),
-                views_used=d.get("views_used"),
-                extra={k: v for k, v in d.items() if k not in known},
-            )
+            return _camera_from_dict(d, "")
         except CalibrationError as e:
             raise CalibrationError(f"{name}: {e}") from None
-        except (TypeError, ValueError) as e:
-            raise CalibrationError(f"{name}: {e}") from None
+
+
+def _image_size(v: Any, at: str) -> tuple[int, int]:
+    size = [as_int(x) for x in v] if isinstance(v, (list, tuple)) and len(v) == 2 else [None]
+    if any(s is None or not 1 <= s <= MAX_IMAGE_SIDE for s in size):
+        raise CalibrationError(f"{at} must be two positive integers <= {MAX_IMAGE_SIDE} ([width, height]), "
+                               f"got {describe(v)}")
+    return size[0], size[1]  # type: ignore[return-value]
+
+
+def _matrix(v: Any, shape: tuple[int, ...], at: str) -> np.ndarray:
+    """``v`` as a finite float64 array of exactly ``shape`` (a CalibrationError naming ``at`` otherwise)."""
+    a = real_array(v, shape)
+    if a is None:
+        what = f"list of {shape[0]} numbers" if len(shape) == 1 else "x".join(map(str, shape)) + " matrix of numbers"
+        try:
+            got_shape: tuple[int, ...] | None = np.shape(v)
+        except ValueError:  # ragged lists
+            got_shape = None
+        if got_shape == shape:
+            got = f"something that is not a number in {describe(v)}"
+        else:
+            got = f"shape {got_shape}: {describe(v)}" if got_shape is not None else describe(v)
+        raise CalibrationError(f"{at} must be a {what} (shape {shape}), got {got}")
+    if not np.all(np.isfinite(a)):
+        raise CalibrationError(f"{at} must hold finite numbers, got {describe(v)}")
+    return a
+
+
+def _camera_matrix(v: Any, width: int, at: str) -> np.ndarray:
+    K = _matrix(v, (3, 3), at)
+    if not np.allclose(K[2], [0.0, 0.0, 1.0], rtol=0.0, atol=1e-9):
+        raise CalibrationError(f"{at} must end with the row [0, 0, 1], got {describe(K[2].tolist())}")
+    lo, hi = FOCAL_RANGE
+    for name, f in (("fx", K[0, 0]), ("fy", K[1, 1])):
+        if not lo * width <= f <= hi * width:
+            raise CalibrationError(
+                f"{at}: {name} = {f:g} px is not a plausible focal length for an image {width} px wide "
+                f"(expected {lo * width:g} to {hi * width:g} px, {lo:g} to {hi:g} times the width)")
+    return K
+
+
+def _dist_coeffs(v: Any, model: str, at: str) -> np.ndarray:
+    if not isinstance(v, (list, tuple, np.ndarray)) or np.ndim(v) != 1:
+        raise CalibrationError(f"{at} must be a flat list of numbers, got {describe(v)}")
+    allowed = DIST_LENGTHS[model]
+    if len(v) not in allowed:
+        lengths = ", ".join(map(str, allowed))
+        raise CalibrationError(f"{at}: {model} needs {CAMERA_MODELS[model]} distortion coefficients (OpenCV's "
+                               f"order; lists of {lengths} are read), got {len(v)}")
+    return _matrix(v, (len(v),), at)
+
+
+def _camera_from_dict(d: Any, key: str) -> CameraModel:
+    """A camera from its JSON object at ``key`` ("rgb", "thermal"; "" for a one-camera file), strictly checked."""
+    where = f"{key}: " if key else ""
+
+    def at(name: str) -> str:
+        return f"{key}.{name}" if key else name
+
+    if not isinstance(d, dict):
+        raise CalibrationError(f"{where}expected an object")
+    missing = [k for k in ("image_size", "camera_matrix", "dist_coeffs") if k not in d]
+    if missing:
+        raise CalibrationError(f"{where}missing {', '.join(missing)}")
+    size = _image_size(d["image_size"], at("image_size"))
+    model = d.get("model", "pinhole-radtan")
+    if not isinstance(model, str) or model not in CAMERA_MODELS:
+        raise CalibrationError(f"{at('model')} must be one of {', '.join(CAMERA_MODELS)}, got {describe(model)}")
+    known = ("image_size", "camera_matrix", "dist_coeffs", "model", "rms_px", "views_used")
+    try:
+        return CameraModel(
+            image_size=size,
+            camera_matrix=_camera_matrix(d["camera_matrix"], size[0], at("camera_matrix")),
+            dist_coeffs=_dist_coeffs(d["dist_coeffs"], model, at("dist_coeffs")),
+            model=model,
+            rms_px=d.get("rms_px"),
+            views_used=d.get("views_used"),
+            extra={k: v for k, v in d.items() if k not in known},
+        )
+    except CalibrationError:
+        raise
+    except (TypeError, ValueError) as e:
+        raise CalibrationError(f"{where}{e}") from None
 
 
 @dataclass
@@ -311,12 +406,9 @@ class RigCalibration:
             for cam in ("rgb", "thermal"):
                 if cam not in d:
                     raise CalibrationError(f"missing the {cam!r} camera")
-            rgb = CameraModel.from_dict(d["rgb"], "rgb")
-            thermal = CameraModel.from_dict(d["thermal"], "thermal")
-            ext = None
-            if d.get("extrinsics") is not None:
-                e = d["extrinsics"]
-                ext = Extrinsics(R=e["R"], t_m=e["t_m"], extra={k: v for k, v in e.items() if k not in ("R", "t_m")})
+            rgb = _camera_from_dict(d["rgb"], "rgb")
+            thermal = _camera_from_dict(d["thermal"], "thermal")
+            ext = _extrinsics(d.get("extrinsics"))
             hom = _homography(d.get("homography"), "homography")
             paper = _homography(d.get("homography_paper"), "homography_paper")
             known = {"schema", "rgb", "thermal", "extrinsics", "homography", "homography_paper", "errors",
@@ -331,12 +423,28 @@ class RigCalibration:
             raise CalibrationError(f"{source}: malformed calibration ({type(e).__name__}: {e})") from None
 
 
+def _extrinsics(e: Any) -> Extrinsics | None:
+    if e is None:
+        return None
+    if not isinstance(e, dict):
+        raise CalibrationError(f"extrinsics must be an object with keys 'R' and 't_m', got {describe(e)}")
+    missing = [k for k in ("R", "t_m") if k not in e]
+    if missing:
+        raise CalibrationError(f"extrinsics: missing {', '.join(missing)}")
+    return Extrinsics(R=_matrix(e["R"], (3, 3), "extrinsics.R"), t_m=_matrix(e["t_m"], (3,), "extrinsics.t_m"),
+                      extra={k: v for k, v in e.items() if k not in ("R", "t_m")})
+
+
 def _homography(d: Any, name: str) -> Homography | None:
     if d is None:
         return None
     if not isinstance(d, dict) or "H" not in d:
         raise CalibrationError(f"{name} must be an object with key 'H'")
-    return Homography(H=d["H"], distance_m=d.get("distance_m"),
+    dist = d.get("distance_m")
+    if dist is not None and not (is_real(dist) and dist > 0):  # NaN fails "> 0" too
+        raise CalibrationError(f"{name}.distance_m must be a positive number of metres or null (infinity), "
+                               f"got {describe(dist)}")
+    return Homography(H=_matrix(d["H"], (3, 3), f"{name}.H"), distance_m=dist,
                       extra={k: v for k, v in d.items() if k not in ("H", "distance_m")})
 
 

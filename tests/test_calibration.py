@@ -92,10 +92,12 @@ def test_json_helpers_are_the_utils_ones():
 
 def test_minimal_hand_written_file_loads(tmp_path):
     p = tmp_path / "hand.json"
+    # plausible camera matrices: an identity matrix (fx = 1 px) is refused since loading became strict
+    k_rgb, k_th = [[700, 0, 400], [0, 700, 300], [0, 0, 1]], [[600, 0, 320], [0, 600, 256], [0, 0, 1]]
     p.write_text(json.dumps({
         "schema": SCHEMA,
-        "rgb": {"image_size": [800, 600], "camera_matrix": np.eye(3).tolist(), "dist_coeffs": [0, 0, 0, 0]},
-        "thermal": {"image_size": [640, 512], "camera_matrix": np.eye(3).tolist(), "dist_coeffs": []},
+        "rgb": {"image_size": [800, 600], "camera_matrix": k_rgb, "dist_coeffs": [0, 0, 0, 0]},
+        "thermal": {"image_size": [640, 512], "camera_matrix": k_th, "dist_coeffs": []},
         "homography": {"H": np.eye(3).tolist()},
     }))
     with pytest.raises(CalibrationError, match="5 distortion coefficients"):
