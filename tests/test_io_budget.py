@@ -158,6 +158,18 @@ def test_data_that_cannot_fill_the_claimed_size_is_refused_under_the_limit(tmp_p
     assert check_pixel_budget(bombs["flat_30000x30000.png"][0], max_pixels=math.inf) == (30000, 30000)
 
 
+def test_a_badly_truncated_jpeg_is_refused_by_the_byte_bound(tmp_path):
+    """A photo cut after 3000 bytes cannot fill 1600x1200 (>= 3750 bytes of scan data): refused before the
+    decoder sees it. A photo cut in half holds enough data to pass; the decoder decides about it as before."""
+    rng = np.random.default_rng(6)
+    data = jpeg_bytes(rng.integers(0, 255, (1200, 1600, 3), np.uint8), 80)
+    (tmp_path / "cut.jpg").write_bytes(data[:3000])
+    with pytest.raises(ImageBudgetError, match="cut.jpg: image claims 1600x1200 pixels but holds only .* 3750"):
+        read_image(tmp_path / "cut.jpg")
+    (tmp_path / "half.jpg").write_bytes(data[: len(data) // 2])
+    assert check_pixel_budget(tmp_path / "half.jpg") == (1600, 1200)
+
+
 def test_flat_png_helper_builds_genuine_pngs():
     for w, h, rows in ((300, 1000, 7), (301, 999, 256), (5, 3, 256)):
         img = cv2.imdecode(np.frombuffer(flat_png(w, h, rows), np.uint8), cv2.IMREAD_UNCHANGED)
@@ -295,6 +307,16 @@ def test_real_files_of_every_format_pass_the_budget(kind, tmp_path):
     assert image_size(p) == (w, h) and check_pixel_budget(p) == (w, h)
     if kind != "gif-through-pillow":  # OpenCV may not read GIF
         assert read_image(p).shape[:2] == (h, w)
+
+
+def test_jpeg_with_stray_bytes_between_segments_still_reads(tmp_path):
+    """libjpeg skips stray bytes before a marker (with a warning); the header walk skips them too."""
+    rng = np.random.default_rng(5)
+    data = jpeg_bytes(rng.integers(0, 255, (48, 64, 3), np.uint8))
+    end_app0 = 4 + struct.unpack(">H", data[4:6])[0]
+    p = tmp_path / "stray.jpg"
+    p.write_bytes(data[:end_app0] + b"\x00\x13\x37" + data[end_app0:])
+    assert image_size(p) == (64, 48) and read_image(p).shape == (48, 64, 3)
 
 
 # ---------------------------------------------------------------------------------------------- errors

@@ -107,17 +107,18 @@ def _png(src: _Source) -> ImageHeader:
 
 
 def _jpeg(src: _Source) -> ImageHeader:
+    # Stray bytes between segments are skipped as libjpeg skips them. Scan data starts after the
+    # start-of-scan header; where the walk ends before one, after the last segment read.
     sof = None
-    scan_at = src.size
-    for marker, off, length in jpeg_markers(src.read, src.size):
+    scan_at = 2
+    for marker, off, length in jpeg_markers(src.read, src.size, resync=True):
         if marker in SOF_MARKERS and sof is None:
             payload = src.read(off, 6)
             if len(payload) < 6:
                 raise _BadHeader("JPEG frame header is truncated")
             _, h, w, _ = struct.unpack(">BHHB", payload)
             sof = (marker, w, h)
-        elif marker == 0xDA:
-            scan_at = off + length
+        scan_at = off + length
     if sof is None:
         raise _BadHeader("JPEG without a frame header (SOF) before its scan")
     marker, w, h = sof

@@ -12,20 +12,41 @@ __all__ = ["SOF_MARKERS", "jpeg_markers", "jpeg_segments", "jpeg_size", "xmp_cam
 SOF_MARKERS = (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF)
 
 
-def jpeg_markers(read: Callable[[int, int], bytes], n: int) -> Iterator[tuple[int, int, int]]:
+def _next_ff(read: Callable[[int, int], bytes], i: int, n: int) -> int | None:
+    """Offset of the next 0xFF byte at or after ``i``, or None."""
+    while i < n:
+        chunk = read(i, 65536)
+        if not chunk:
+            return None
+        k = chunk.find(b"\xff")
+        if k >= 0:
+            return i + k
+        i += len(chunk)
+    return None
+
+
+def jpeg_markers(read: Callable[[int, int], bytes], n: int, *,
+                 resync: bool = False) -> Iterator[tuple[int, int, int]]:
     """(marker, payload offset, payload length) of every JPEG marker segment up to and including the
     start of scan; nothing for a non-JPEG.
 
     ``read(offset, count)`` returns the file's bytes there (fewer at its end) and ``n`` is its length, so
-    a file on disk is walked without reading its metadata segments or its entropy-coded data.
+    a file on disk is walked without reading its metadata segments or its entropy-coded data. The walk
+    stops at bytes that are not a marker, or with ``resync=True`` skips them as libjpeg does.
     """
     if read(0, 2) != b"\xff\xd8":
         return
     i = 2
     while i + 4 <= n:
         head = read(i, 4)
-        if len(head) < 4 or head[0] != 0xFF:
+        if len(head) < 4:
             break
+        if head[0] != 0xFF:
+            j = _next_ff(read, i, n) if resync else None
+            if j is None:
+                break
+            i = j
+            continue
         marker = head[1]
         if marker == 0xFF:  # fill byte
             i += 1
