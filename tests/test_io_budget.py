@@ -136,6 +136,32 @@ def test_bomb_peak_memory_in_a_subprocess(bombs, bomb):
         assert r["maxrss_mb"] <= 500, r
 
 
+_DETECT = r"""
+import resource, sys
+resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
+from rgbt.cli import main
+rc = main(["detect", "--board", sys.argv[1], *sys.argv[2:], "--no-progress"])
+print("maxrss_mb", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, file=sys.stderr)
+"""
+
+
+def test_rgbt_detect_skips_every_bomb_with_bounded_memory(bombs, tmp_path):
+    """The issue's case: bombs among good images through ``rgbt detect`` in a fresh process (2 GB limit)."""
+    good = tmp_path / "good.png"
+    cv2.imwrite(str(good), np.full((512, 640), 128, np.uint8))
+    env = {k: v for k, v in os.environ.items() if k != MAX_PIXELS_ENV}
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.run([sys.executable, "-c", _DETECT, str(REPO / "configs/paper_metal_vinyl_board.yaml"),
+                           *(str(bombs[b][0]) for b in BOMBS), str(good)],
+                          capture_output=True, text=True, env=env, timeout=300)
+    err = proc.stderr
+    assert "Traceback" not in err and "good.png" in proc.stdout + err, err
+    for b in BOMBS:
+        w, h = bombs[b][1]
+        assert f"{b}: image claims {w}x{h} pixels" in err, err
+    assert float(err.rsplit("maxrss_mb", 1)[1]) <= 500
+
+
 def test_data_that_cannot_fill_the_claimed_size_is_refused_under_the_limit(tmp_path, bombs):
     """Under the pixel limit, a file with less data than its format needs for its size is refused too."""
     png = tmp_path / "png_12000.png"
