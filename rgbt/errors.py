@@ -121,3 +121,14 @@ class ShardError(ExportError):
 
 class ShardChecksumError(ShardError):
     """A tar shard's size or sha256 differs from what the export manifest records (or no manifest lists it)."""
+
+
+# ---- errors added by the hostile-inputs work (keep this block separate) ----
+__all__ += ["ImageBudgetError"]
+
+
+class ImageBudgetError(ImageReadError):
+    """An image file claims more pixels than the limit, or less data than its claimed size needs.
+
+    Refused from the header, before a pixel is decoded; the message names the file, its size and the limit.
+    """
