@@ -18,8 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="detect board tags in images; per image: how many, and why not when none",
         description="Detect a board's tags (or chessboard corners / circles) in RGB and thermal images and "
         "print, per image, how many were found and, when few or none, why. Folders are expanded to the "
-        "images inside them. Unreadable images are skipped and reported; the exit code is non-zero only "
-        "when no image could be read.",
+        "images inside them. Unreadable images (corrupt, truncated, over the pixel budget) are skipped and "
+        "each is named with its reason. Exit codes: 0 every image read; 3 some images were skipped; 2 none "
+        "could be read, or a bad board file.",
     )
     p.add_argument("--board", required=True, type=Path, help="board YAML (rgbt, Kalibr aprilgrid.yaml, Basalt JSON)")
     p.add_argument("paths", nargs="+", type=Path, metavar="PATH", help="image files or folders of images")
@@ -67,4 +68,4 @@ def run(args: argparse.Namespace) -> int:
         print(line)
         if args.debug_dir is not None and dets:
             print(f"debug images written to {args.debug_dir}")
-    return 0
+    return 3 if bad else 0
