@@ -105,3 +105,16 @@ __all__ += ["DatasetNotFoundError"]
 
 
 # ---- errors added by the detection work (keep this block separate) ----
+
+
+# ---- errors added by the verdict work (keep this block separate) ----
+__all__ += ["CalibrationQualityError"]
+
+
+class CalibrationQualityError(RgbtError, ValueError):
+    """A calibration failed its quality check (or is marked ``quality: failed`` in its file) and the caller
+    asked to refuse it. ``verdict`` holds the verdict (``status``, ``reasons``, ``evidence``) as a dict."""
+
+    def __init__(self, message: str, verdict: dict | None = None) -> None:
+        super().__init__(message)
+        self.verdict = verdict or {}

@@ -12,10 +12,12 @@ from rgbt.calibration import CameraModel
 from rgbt.errors import IntrinsicsError, TooFewViewsError
 from rgbt.intrinsics.coverage import image_coverage
 from rgbt.intrinsics.fit import MODELS, _Fit
+from rgbt.intrinsics.mismatch import find_board_mismatch
 from rgbt.intrinsics.rejection import _calibrate_with_rejection, _report_pos, _rms_with_pose_refit
 from rgbt.intrinsics.report import _too_few_message, _warnings
 from rgbt.intrinsics.result import CameraCalibrationResult, RejectedCorner, ViewReport
 from rgbt.intrinsics.uncertainty import _fit_std
+from rgbt.intrinsics.verdict import judge_camera
 from rgbt.intrinsics.views import _default_name, _gather_views, _UnreadableImage, _View
 from rgbt.utils.residuals import rms as _rms
 
@@ -43,6 +45,8 @@ def calibrate_camera(
     coverage_grid: tuple[int, int] = (8, 6),
     low_views: int = 10,
     reject_outliers: bool = True,
+    quality_check: bool = True,
+    cv_folds: int = 5,
 ) -> CameraCalibrationResult:
     """Calibrate one camera from many views of ``board``.
 
@@ -70,6 +74,11 @@ def calibrate_camera(
         coverage_grid: (cols, rows) of the coverage grid.
         low_views: fewer used views than this gives a warning.
         reject_outliers: set False to keep every usable view and corner.
+        quality_check: judge the result (``rgbt.intrinsics.verdict.judge_camera``): ``result.verdict`` and
+            ``camera.extra["quality"]`` say ``good`` / ``poor`` / ``failed``, why, and the evidence. It only
+            adds: no number of the calibration changes. Nothing is refused here; the commands refuse a
+            failed verdict (``CalibrationQualityError`` via ``check_calibration_quality`` for files).
+        cv_folds: folds of the verdict's cross-validation over views.
 
     Returns:
         ``CameraCalibrationResult``; its ``camera`` (a ``CameraModel``) carries ``rms_px``,
@@ -95,7 +104,7 @@ def calibrate_camera(
     if size is None:
         raise IntrinsicsError(f"{name}: image_size is needed when the views are plain (keys, uv) arrays")
     if len(views) < min_views:
-        raise TooFewViewsError(_too_few_message(name, reports, len(items), min_views))
+        raise TooFewViewsError(_too_few_message(name, reports, len(items), min_views) + _likely_cause(items, board))
 
     n_threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # OpenCV's parallel sums make repeated fits differ in the last bits
@@ -107,14 +116,31 @@ def calibrate_camera(
                  corner_k=corner_k, corner_floor_px=corner_floor_px,
                  max_corner_outlier_fraction=max_corner_outlier_fraction, min_points=min_points),
             reject_outliers, rejected)
+    except TooFewViewsError as e:  # outliers everywhere: name a wrong board file when the detections show one
+        raise TooFewViewsError(str(e) + _likely_cause(items, board)) from None
     finally:
         cv2.setNumThreads(n_threads)
     for v in rejected:  # how far off the rejected views are under the final model
         reports[_report_pos(reports, v.index)].rms_px = _rms_with_pose_refit(model, v, fit.K, fit.D, size)
 
     std, std_method = _fit_std(model, views, fit)
-    return _result(name, model, size, items, views, reports, dropped, fit, residuals, std, std_method,
-                   coverage_grid, low_views)
+    result = _result(name, model, size, items, views, reports, dropped, fit, residuals, std, std_method,
+                     coverage_grid, low_views)
+    if quality_check:
+        cv2.setNumThreads(1)
+        try:
+            result.verdict = judge_camera(model, size, board, items, views, reports, fit, residuals, result.rms_px,
+                                          std, result.coverage, cv_folds)
+        finally:
+            cv2.setNumThreads(n_threads)
+        result.camera.extra["quality"] = result.verdict.to_dict()
+    return result
+
+
+def _likely_cause(items: list[Any], board: Any) -> str:
+    """``"; most likely cause: ..."`` when the detections contradict the board file, else ``""``."""
+    m = find_board_mismatch(items, board)
+    return f"; most likely cause: {m.message}" if m is not None and m.severity == "failed" else ""
 
 
 def _result(name: str, model: str, size: tuple[int, int], items: list[Any], views: list[_View],

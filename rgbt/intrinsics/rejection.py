@@ -119,15 +119,35 @@ def _calibrate_with_rejection(
 def _rms_with_pose_refit(model: str, view: _View, K: np.ndarray, D: np.ndarray,
                          size: tuple[int, int]) -> float | None:
     """A view's reprojection RMS with the intrinsics fixed and its board pose fitted (None if impossible)."""
+    res = _pose_refit_residuals(model, view, K, D, size)
+    return None if res is None else _rms(res)
+
+
+def _pose_refit(model: str, view: _View, K: np.ndarray, D: np.ndarray,
+                size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """A view's board pose ``(rvec (3, 1), tvec (3, 1))`` with the intrinsics fixed: planar PnP on undistorted
+    points, then Levenberg-Marquardt; None if no pose can be found."""
     try:
         cam = CameraModel(size, K, D, model=model)
         xy = cam.undistort_points(view.uv, to_normalized=True)
         ok, rvec, tvec = cv2.solvePnP(view.obj, xy, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)
         if not ok:
             return None
-        rvec, tvec = cv2.solvePnPRefineLM(view.obj, xy, np.eye(3), None, rvec, tvec)
-        return _rms(view.uv - _project(model, view.obj, rvec.reshape(3), tvec.reshape(3), K, D))
+        return cv2.solvePnPRefineLM(view.obj, xy, np.eye(3), None, rvec, tvec)
     except (cv2.error, CalibrationError):
+        return None
+
+
+def _pose_refit_residuals(model: str, view: _View, K: np.ndarray, D: np.ndarray,
+                          size: tuple[int, int]) -> np.ndarray | None:
+    """A view's residuals (M, 2), observed - projected, with the intrinsics fixed and its board pose fitted
+    (:func:`_pose_refit`); None if no pose can be found."""
+    pose = _pose_refit(model, view, K, D, size)
+    if pose is None:
+        return None
+    try:
+        return view.uv - _project(model, view.obj, pose[0].reshape(3), pose[1].reshape(3), K, D)
+    except cv2.error:
         return None
 
 

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from rgbt.calibration import CameraModel
+from rgbt.intrinsics.quality import Verdict, format_quality
 
 __all__ = ["CameraCalibrationResult", "Coverage", "RejectedCorner", "ViewReport", "format_report"]
 
@@ -91,7 +92,8 @@ class CameraCalibrationResult:
     ``keys`` and ``residuals_px`` (observed - projected, (M, 2)).
     ``std`` holds one standard deviation per estimated parameter: ``fx``, ``fy``, ``cx``, ``cy``
     (pixels) and ``dist_coeffs`` (array, same order as ``camera.dist_coeffs``); ``std_method`` says
-    how they were computed.
+    how they were computed. ``verdict``: the quality verdict (``good`` / ``poor`` / ``failed``, reasons and
+    evidence; also in ``camera.extra["quality"]``), None when the check was turned off.
     """
 
     camera: CameraModel
@@ -108,6 +110,7 @@ class CameraCalibrationResult:
     std_method: str
     coverage: Coverage
     warnings: list[str] = field(default_factory=list)
+    verdict: Verdict | None = None
 
     @property
     def rms_px(self) -> float:
@@ -155,4 +158,6 @@ def format_report(result: CameraCalibrationResult, max_views: int | None = None)
                  f"{reached}")
     for w in result.warnings:
         lines.append(f"  warning: {w}")
+    if result.verdict is not None:
+        lines += ["  " + line for line in format_quality(result.verdict.to_dict())]
     return "\n".join(lines)
