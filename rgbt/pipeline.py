@@ -31,6 +31,8 @@ from rgbt.calibration import CameraModel, RigCalibration
 from rgbt.detect import Detections, detect, detect_files
 from rgbt.errors import CalibrationError, IntrinsicsError, PairingError, RigError
 from rgbt.intrinsics import CameraCalibrationResult, calibrate_camera, load_camera
+from rgbt.intrinsics.quality import Verdict
+from rgbt.intrinsics.verdict import rig_verdict
 from rgbt.pairing import ImagePair, PairingResult, pair_images
 from rgbt.report import report_warnings
 from rgbt.rig.calibrate import RigResult, calibrate_rig
@@ -99,7 +101,10 @@ class PrepResult:
     ``thermal_result``: each camera's calibration (None for a given camera); ``points``: the pairs' common
     keypoints; ``checks``: the check scenes' pairs; ``inputs``: every file in the inputs hash; ``notices``:
     run-time warnings (unpaired and unreadable images); ``warnings``: plain-words warnings about what
-    makes the calibration weak (``rgbt.report.report_warnings``).
+    makes the calibration weak (``rgbt.report.report_warnings``); ``verdict``: the quality verdict of the
+    whole calibration (``rgbt.intrinsics.verdict.rig_verdict``: the worst of the cameras' and the rig's own
+    evidence), also in ``calibration.extra["quality"]``. Nothing is refused here: ``rgbt calibrate``
+    refuses to write a failed calibration unless ``--force``.
     """
 
     calibration: RigCalibration
@@ -112,6 +117,7 @@ class PrepResult:
     inputs: list[Path]
     notices: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    verdict: Verdict | None = None
 
     @property
     def summary(self) -> str:
@@ -389,5 +395,17 @@ def prepare_calibration(options: PrepOptions | None = None, *, log: _Say | None 
                              "thermal": str(opts.thermal or opts.rgb) if opts.rgb else None,
                              "manifest": str(opts.manifest) if opts.manifest else None,
                              "pairs": len(pairing.pairs), "unpaired": [str(p) for p in pairing.unpaired]}
+    verdict = _verdict(calib, res_r, res_t, pts, board)
     return PrepResult(calib, result, pairing, res_r, res_t, pts, checks, [Path(f) for f in inputs],
-                      notices=say.notices, warnings=report_warnings(calib))
+                      notices=say.notices, warnings=report_warnings(calib), verdict=verdict)
+
+
+def _verdict(calib: RigCalibration, res_r: CameraCalibrationResult | None, res_t: CameraCalibrationResult | None,
+             pts: list[PairPoints], board: Board) -> Verdict:
+    """The rig's quality verdict (stored in ``calib.extra["quality"]``): each camera's own verdict (a given
+    camera's from its file, when it has one) and the rig's evidence."""
+    cams = {name: res.verdict if res is not None else cam.extra.get("quality")
+            for name, res, cam in (("rgb", res_r, calib.rgb), ("thermal", res_t, calib.thermal))}
+    verdict = rig_verdict(calib, cams, pts, board)
+    calib.extra["quality"] = verdict.to_dict()
+    return verdict

@@ -14,7 +14,8 @@ a plot is drawn):
 - ``coverage.png``: where in each image the board's points were detected.
 - ``overlay.png``: the sample pair's RGB warped into the thermal frame, as a checkerboard and as an
   edge blend (``cv2.remap``; the per-sample torch warp lives in ``rgbt.warp``).
-- ``report.txt``: the summary table and the warnings.
+- ``report.txt``: the quality verdict (rig and each camera, with its evidence), the summary table and the
+  warnings.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import numpy as np
 
 from rgbt.calibration import RigCalibration, homography_from_extrinsics, load_calibration
 from rgbt.errors import CalibrationError, PlotDependencyError
+from rgbt.intrinsics.quality import calibration_quality, format_quality
 from rgbt.io import ImageReadError, read_image
 from rgbt.rig import format_summary
 from rgbt.utils import optional_import, to_uint8
@@ -79,6 +81,11 @@ def report_warnings(calib: RigCalibration) -> list[str]:
     """Plain-words warnings about what makes this calibration weak (empty when nothing stands out)."""
     err = calib.errors or {}
     out: list[str] = []
+    quality = (calib.extra or {}).get("quality")
+    if isinstance(quality, dict) and quality.get("status") in ("poor", "failed"):
+        forced = " (written with --force)" if quality.get("forced") else ""
+        out.append(f"The quality check says {quality['status']}{forced}: " + "; ".join(quality.get("reasons") or [])
+                   + ".")
     ext = err.get("extrinsics") or {}
     n_pairs = len(ext.get("inlier_pairs") or [])
     if calib.extrinsics is None:
@@ -434,7 +441,12 @@ def write_report(calibration: str | Path | RigCalibration, out_dir: str | Path, 
     if note:
         notes.append(note)
     warnings = report_warnings(calib)
-    text = [f"rgbt calibration report: {calib.source or 'calibration'}", "", format_summary(calib), ""]
+    text = [f"rgbt calibration report: {calib.source or 'calibration'}", ""]
+    records = calibration_quality(calib)
+    for key in ("rig", "rgb", "thermal"):
+        if key in records or key == "rig":
+            text += format_quality(records.get(key), "" if key == "rig" else f"the {key} camera")
+    text += ["", format_summary(calib), ""]
     text += ["warnings:", *[f"- {w}" for w in warnings]] if warnings else ["no warnings"]
     if notes:
         text += ["", *notes]

@@ -23,14 +23,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         result = prepare_calibration(options_from_args(args), log=print, warn=print_warning)
-        write_outputs(result, args.out, args.report)
+        return write_outputs(result, args.out, args.report, force=args.force)  # 4: failed its quality check
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except RgbtError as e:  # a problem with the inputs: one line, exit 2 (as rgbt calibrate)
         print(f"rgbt calibrate: error: {e}", file=sys.stderr)
         return 2
-    return 0
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from rgbt.calibration import save_calibration
+from rgbt.commands.calibrate_camera import refuse
 from rgbt.intrinsics import MODELS
 from rgbt.pipeline import PrepOptions, PrepResult, prepare_calibration
 from rgbt.report import write_report
@@ -21,6 +22,11 @@ undistort and match the two cameras' points per pair, solve the rig pose R, t (X
 with outlier pairs rejected, fit the paper's homography (homography_paper) and write the default
 homography for a plane at --distance-m. A share of the pairs (--holdout) never enters any fit; the
 registration errors printed at the end are measured on those.
+
+Each camera's calibration and the rig get a quality verdict (good / poor / failed) from evidence: the
+cameras' RMS, focal-length sigma, pose spread, coverage and cross-validation over views, the rig's
+held-out board-plane registration error and its inlier pairs. The most likely cause is named in plain
+words. A poor verdict is printed as a warning; a failed one writes nothing unless --force.
 """
 
 EPILOG = """\
@@ -29,6 +35,13 @@ examples:
   rgbt calibrate --board board.yaml --rgb dji_folder --out calibration.json      # DJI _W/_T in one folder
   rgbt calibrate --board board.yaml --manifest pairs.csv --out calibration.json --sweep
 then: rgbt report calibration.json --out report/
+
+exit codes:
+  0  calibration written (a poor verdict is printed as warnings; with --force also a failed one)
+  2  bad input or settings: one line naming the file or option; nothing written
+  4  the calibration failed its quality check: the cause is printed, nothing is written (no report either)
+     and an existing --out file is left as it was; --force writes it anyway, marked
+     "quality": {"status": "failed", ...}
 """
 
 
@@ -116,6 +129,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     det.add_argument("--strict", action="store_true",
                      help="stop with an error when any image has no partner (default: list them and go on; "
                           "unpaired images still help calibrate their own camera)")
+    det.add_argument("--force", action="store_true",
+                     help="write the calibration even when it fails its quality check (marked quality: failed)")
     det.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -135,22 +150,33 @@ def print_warning(msg: str) -> None:
     print(f"warning: {msg}", file=sys.stderr)
 
 
-def write_outputs(result: PrepResult, out: Path, report: Path | None = None) -> None:
-    """Write the calibration file (and the report), printing the summary, the sweep and the warnings."""
-    save_calibration(result.calibration, out)
+def write_outputs(result: PrepResult, out: Path, report: Path | None = None, force: bool = False) -> int:
+    """Write the calibration file (and the report), printing the summary, the sweep and the warnings.
+
+    Returns the exit code: 0, or 4 (``EXIT_QUALITY_FAILED``: nothing written) when the calibration failed its
+    quality check and ``force`` is False; with ``force`` it is written, marked ``quality: failed``.
+    """
     print()
     print(result.summary)
     if result.sweep is not None:
         print(result.sweep_table)
+    verdict = result.verdict
+    if verdict is not None and verdict.failed:
+        if not force:
+            return refuse("calibrate", verdict.reasons, out)
+        result.calibration.extra["quality"]["forced"] = True
+    save_calibration(result.calibration, out)
     for w in result.warnings:
         print(f"warning: {w}")
+    if verdict is not None and verdict.failed:
+        print("warning: the calibration failed its quality check; written anyway (--force), marked quality: failed")
     print(f"wrote {out}")
     if report is not None:
         for p in write_report(out, report):
             print(f"wrote {p}")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
     result = prepare_calibration(options_from_args(args), log=print, warn=print_warning)
-    write_outputs(result, args.out, args.report)
-    return 0
+    return write_outputs(result, args.out, args.report, force=args.force)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from rgbt.board import load_board
@@ -11,15 +12,37 @@ from rgbt.intrinsics import MODELS, IntrinsicsError, calibrate_camera, format_re
 from rgbt.utils import IMAGE_SUFFIXES
 from rgbt.utils import list_images as _list_image_files
 
+# Exit code of a calibration that failed its quality check (nothing written); 2 is a bad input (rgbt.cli),
+# 3 an export that skipped files (rgbt export).
+EXIT_QUALITY_FAILED = 4
+
+DESCRIPTION = """\
+Detect the board in every image of --images, calibrate the camera, print per-view errors, warnings and the
+quality verdict, and write the camera's part of the calibration schema (image_size, model, camera_matrix,
+dist_coeffs, rms_px, views_used, quality, ...) as JSON. Unreadable images and images without enough tags
+are skipped and reported.
+
+The verdict (good / poor / failed) comes from evidence: the RMS, the focal length's sigma, the focal length
+and principal point against the image, how different the board poses are, coverage, and how well views held
+out of the fit are predicted (cross-validation); it names the most likely cause in plain words (e.g. a board
+file whose grid does not match the detections). A poor verdict is printed as a warning; a failed one writes
+nothing unless --force.
+"""
+
+EPILOG = """\
+exit codes:
+  0  calibration written (a poor verdict is printed as warnings; with --force also a failed one)
+  2  bad input or settings: one line naming the file or option; nothing written
+  4  the calibration failed its quality check: the cause is printed, nothing is written and an existing
+     --out file is left as it was; --force writes it anyway, marked "quality": {"status": "failed", ...}
+"""
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate-camera",
         help="calibrate one camera (intrinsics and distortion) from a folder of board images",
-        description="Detect the board in every image of --images, calibrate the camera, print per-view "
-        "errors and warnings, and write the camera's part of the calibration schema (image_size, model, "
-        "camera_matrix, dist_coeffs, rms_px, views_used, ...) as JSON. Unreadable images and images "
-        "without enough tags are skipped and reported.",
+        description=DESCRIPTION, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--board", required=True, type=Path, help="board YAML (rgbt or Kalibr aprilgrid.yaml)")
     p.add_argument("--images", required=True, type=Path, help="folder of board images from one camera")
@@ -31,6 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-views", type=int, default=4, help="fewest usable views to calibrate (default 4)")
     p.add_argument("--include-centres", action="store_true",
                    help="also use tag centres as points (off by default: they follow from the corners)")
+    p.add_argument("--force", action="store_true",
+                   help="write the calibration even when it fails its quality check (marked quality: failed)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -44,6 +69,16 @@ def list_images(folder: Path) -> list[Path]:
     return paths
 
 
+def refuse(command: str, reasons: list[str], out: Path) -> int:
+    """Print why a calibration failed its quality check and that nothing was written; the exit code (4)."""
+    print(f"rgbt {command}: the calibration failed its quality check; {out} was not written"
+          + (" (an existing file is left as it was)" if out.exists() else ""), file=sys.stderr)
+    for r in reasons:
+        print(f"  - {r}", file=sys.stderr)
+    print("  (--force writes it anyway, marked quality: failed)", file=sys.stderr)
+    return EXIT_QUALITY_FAILED
+
+
 def run(args: argparse.Namespace) -> int:
     board = load_board(args.board)
     paths = list_images(args.images)
@@ -52,6 +87,14 @@ def run(args: argparse.Namespace) -> int:
     result = calibrate_camera(detections, board, model=args.model, name=name, failures=unreadable,
                               include_centres=args.include_centres, min_views=args.min_views)
     print(format_report(result))
+    verdict = result.verdict
+    if verdict is not None and verdict.failed:
+        if not args.force:
+            return refuse("calibrate-camera", verdict.reasons, args.out)
+        result.camera.extra["quality"]["forced"] = True
+        print("warning: the calibration failed its quality check; written anyway (--force), marked quality: failed")
+    elif verdict is not None and verdict.status == "poor":
+        print(f"warning: the calibration's quality is poor: {verdict.reasons[0]}")
     save_camera(result.camera, args.out)
     print(f"wrote {args.out}")
     return 0

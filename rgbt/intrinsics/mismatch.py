@@ -195,16 +195,16 @@ def _tag_mismatch(items: Sequence[Any], board: Any) -> BoardMismatch | None:
             # Without the ids the file lacks (a detector that drops them) the rows seen are a lower bound.
             found_grid = (f"a {rows}×{cols} grid" if reports_foreign or outside
                           else f"a grid {cols} tags wide (at least {rows} rows)")
-            msg = (f"the board file says {file_grid} but the detections fit {found_grid}: the tag centres lie on "
-                   f"one grid only when a row holds {cols} tags, not {board.cols}")
+            msg = (f"the board file says {file_grid} but the detections fit {found_grid} (the tag centres lie on "
+                   f"one grid only when a row holds {cols} tags, not {board.cols})")
             if outside:
-                msg += f"; ids {_id_ranges(outside)} are not on the file's board (ids {board.first_id}–" \
-                       f"{board.first_id + n_file - 1})"
-            return BoardMismatch("grid", "failed", msg + ": fix rows/cols in the board file", ev)
+                msg += (f"; ids {_id_ranges(outside)} are not on the file's board (ids {board.first_id}–"
+                        f"{board.first_id + n_file - 1})")
+            return BoardMismatch("grid", "failed", msg + "; fix rows/cols in the board file", ev)
         return BoardMismatch("offset", "failed",
                              f"the tag ids are shifted against the board file: they fit its {board.cols} columns "
                              f"only when the top-left tag's id is {first} (the file says first_id "
-                             f"{board.first_id}): fix first_id in the board file", ev)
+                             f"{board.first_id}); fix first_id in the board file", ev)
     if outside:
         k = np.array(sorted(seen), dtype=np.int64) - board.first_id
         rows = int(k.max() // board.cols + 1) if len(k) and k.max() >= 0 else board.rows
@@ -212,8 +212,8 @@ def _tag_mismatch(items: Sequence[Any], board: Any) -> BoardMismatch | None:
         more = f"; the board looks like a {max(rows, board.rows)}×{board.cols} grid" if rows > board.rows else ""
         return BoardMismatch("ids", "poor",
                              f"the detections hold tag ids {_id_ranges(outside)} that the board file ({file_grid}, "
-                             f"ids {board.first_id}–{board.first_id + n_file - 1}) does not have{more}: their "
-                             "points were not used; check rows, cols and first_id in the board file", ev)
+                             f"ids {board.first_id}–{board.first_id + n_file - 1}) does not have{more}; their "
+                             "points were not used: check rows, cols and first_id in the board file", ev)
     return None
 
 
@@ -259,7 +259,7 @@ def _point_mismatch(items: Sequence[Any], board: Any) -> BoardMismatch | None:
         ev["found_grid"] = list(g)
         return BoardMismatch("point_grid", "failed" if len(bigger) >= max(2, len(items) // 2) else "poor",
                              f"the board file says {file_grid} but {len(bigger)} view(s) show a {g[0]}×{g[1]} grid: "
-                             "fix rows/cols in the board file (they count inner corners / circles)", ev)
+                             "fix rows/cols in the board file (they count inner corners or circles)", ev)
     return None
 
 
