@@ -278,47 +278,79 @@ def _camera_findings(cameras: dict[str, Any]) -> tuple[list[_Finding], dict[str,
     return out, statuses
 
 
+def _heldout_pairs(board_plane: dict[str, Any], fail_px: float, n_inliers: int,
+                   n_rejected: int) -> tuple[float | None, list[tuple[str, float]], int, int]:
+    """(registration RMS over the held-out pairs that agree with the rig, the held-out pairs that disagree
+    (name, RMS), number of held-out pairs, number of those far off).
+
+    Held-out pairs far off (beyond ``fail_px``) disagree with the rig, like the pairs the extrinsics rejected,
+    when the pairs that agree (the extrinsics' inliers and the other held-out pairs, at least one of those)
+    outnumber all that disagree; otherwise the rig itself is off and every pair counts.
+    """
+    per = [p for p in board_plane.get("per_pair") or [] if p.get("rms") is not None and p.get("n_points")]
+    if not per:
+        return (board_plane.get("overall") or {}).get("rms"), [], 0, 0
+    off = [(p["pair"], float(p["rms"])) for p in per if p["rms"] > fail_px]
+    n_off = len(off)
+    good = [p for p in per if p["rms"] <= fail_px]
+    if not good or n_inliers + len(good) <= n_rejected + len(off):
+        good, off = per, []
+    n = sum(p["n_points"] for p in good)
+    return math.sqrt(sum(p["rms"] ** 2 * p["n_points"] for p in good) / n), off, len(per), n_off
+
+
 def rig_verdict(calib: Any, cameras: dict[str, Any], pairs: list[Any] = (), board: Any = None) -> Verdict:
     """The rig's verdict: the worst of its cameras' (``Verdict``s or ``quality`` dicts; None = a given camera
     without a record) and the rig's own evidence in ``calib.errors``: the held-out board-plane registration
-    RMS and the extrinsics' inlier pairs. With ``pairs`` (the ``PairPoints`` the rig was solved from) and a
-    symmetric ``board``, rejected pairs whose thermal labels fit after a symmetry relabelling are named."""
+    RMS (held-out pairs far off, a minority, count as disagreeing pairs) and the pairs the extrinsics rejected.
+    With ``pairs`` (the ``PairPoints`` the rig was solved from) and a symmetric ``board``, disagreeing pairs
+    whose thermal labels fit after a symmetry relabelling are named as such."""
     T = THRESHOLDS
     findings, statuses = _camera_findings(cameras)
     err = calib.errors or {}
     ext = err.get("extrinsics") or {}
     inl, rej = list(ext.get("inlier_pairs") or []), dict(ext.get("rejected_pairs") or {})
-    bp = (((err.get("registration") or {}).get("board_plane") or {}).get("overall") or {}).get("rms")
     size = calib.thermal.image_size
+    fail_px, poor_px = _px("rig_failed", size), _px("rig_poor", size)
+    bp, off, n_held, n_off = _heldout_pairs((err.get("registration") or {}).get("board_plane") or {}, fail_px, len(inl),
+                                     len(rej))
     ev: dict[str, Any] = {"cameras": statuses, "board_plane_rms_px": bp, "evaluated_on": err.get("evaluated_on"),
-                          "pairs_inlier": len(inl), "pairs_rejected": len(rej),
-                          "thresholds": {"rig_failed_px": _px("rig_failed", size),
-                                         "rig_poor_px": _px("rig_poor", size)}}
+                          "pairs_inlier": len(inl), "pairs_rejected": len(rej), "heldout_pairs_off": dict(off),
+                          "thresholds": {"rig_failed_px": fail_px, "rig_poor_px": poor_px}}
     if bp is not None:
         text = f"the rig pose predicts the held-out boards with {bp:.2f} thermal px RMS"
-        if bp > _px("rig_failed", size):
-            findings.append(_Finding("rig_registration", "failed", text + " (a usable rig is well under "
-                                     f"{_px('rig_failed', size):.1f} px)", False))
-        elif bp > _px("rig_poor", size):
-            findings.append(_Finding("rig_registration", "poor", text + f" (a good rig is under "
-                                     f"{_px('rig_poor', size):.1f} px)", False))
-    n_fit = len(inl) + len(rej)
-    if rej and n_fit:
-        share = len(rej) / n_fit
+        if bp > fail_px:
+            findings.append(_Finding("rig_registration", "failed", text + f" (a usable rig is well under "
+                                     f"{fail_px:.1f} px)", False))
+        elif bp > poor_px:
+            findings.append(_Finding("rig_registration", "poor", text + f" (a good rig is under {poor_px:.1f} px)",
+                                     False))
+    bad = list(rej) + [name for name, _ in off]
+    n_all = len(inl) + len(rej) + (n_held if err.get("evaluated_on") == "held-out pairs" else 0)
+    rig_off = bp is not None and bp > fail_px
+    if (bad or rig_off) and n_all:
         flipped = []
         if pairs and board is not None and calib.extrinsics is not None:
-            flipped = relabelled_pairs([p for p in pairs if p.name in rej], board, calib.rgb, calib.thermal,
-                                       calib.extrinsics.R, calib.extrinsics.t_m, 2 * _px("rig_poor", size))
+            names = set(bad) | (set(p.name for p in pairs) if rig_off else set())
+            flipped = relabelled_pairs([p for p in pairs if p.name in names], board, calib.rgb, calib.thermal,
+                                       calib.extrinsics.R, calib.extrinsics.t_m, 2 * poor_px)
             ev["relabelled_pairs"] = flipped
-        level = "failed" if share > T["rig_rejected_failed"] or len(inl) < 3 else (
-            "poor" if share > T["rig_rejected_poor"] or flipped else "note")
+        share = len(bad) / n_all
+        level = "failed" if rig_off or share > T["rig_rejected_failed"] or len(inl) < 3 else "poor"
         if flipped:
             names = ", ".join(f["pair"] for f in flipped[:4]) + (" ..." if len(flipped) > 4 else "")
             findings.append(_Finding("rig_orientation", level, f"views disagree about the grid's orientation: in "
-                                     f"{len(flipped)} rejected pair(s) ({names}) the thermal labels fit the rig only "
+                                     f"{len(flipped)} image pair(s) ({names}) the thermal labels fit the rig only "
                                      f"after {flipped[0]['symmetry']} of the board", True))
-        if len(flipped) < len(rej):
-            findings.append(_Finding("rig_pairs", level, f"{len(rej) - len(flipped)} of {n_fit} image pairs disagree "
-                                     "with the rig pose the others give: those RGB and thermal images are probably "
+        rest = [b for b in bad if b not in {f["pair"] for f in flipped}]
+        if rig_off and len(flipped) < n_all:
+            findings.append(_Finding("rig_pairs", level, f"the image pairs do not agree on one rig pose ({n_off} of "
+                                     f"{n_held} held-out pairs are off by more than {fail_px:.1f} px, {len(rej)} "
+                                     "fitted pairs were rejected): the RGB and thermal images are probably paired "
+                                     "wrongly (or were not taken at the same moment)", True))
+        elif rest:
+            names = ", ".join(rest[:4]) + (" ..." if len(rest) > 4 else "")
+            findings.append(_Finding("rig_pairs", level, f"{len(rest)} of {n_all} image pairs disagree with the rig "
+                                     f"pose the others give ({names}): those RGB and thermal images are probably "
                                      "paired wrongly (or were not taken at the same moment)", True))
     return _assemble(findings, ev)
