@@ -153,7 +153,8 @@ def test_point_grid_bigger_than_the_file_is_named():
     why = ("found a checkerboard grid of 10 x 7 corners that does not fit the board's 6 x 9 inner corners "
            "(check rows/cols in the board file: they count inner corners)")
     m = find_board_mismatch([Seen(why) for _ in range(5)], CHESS)
-    assert m.severity == "failed" and "the board file says 6×9 inner corners but 5 view(s) show a 10×7 grid" in m.message
+    assert m.severity == "failed"
+    assert "the board file says 6×9 inner corners but 5 view(s) show a 10×7 grid" in m.message
 
 
 # --------------------------------------------------------------------------------- scrambled / similar

@@ -15,17 +15,23 @@ Data flow, top to bottom:
 4. ``uncertainty`` (OpenCV's for pinhole; for fisheye the same Gauss-Newton estimate from the
    ``cv2.fisheye.projectPoints`` Jacobian), ``coverage`` of an image grid and of the frame's four corners,
    and warnings in plain words (``report``).
+5. ``verdict``: a quality verdict from evidence (``good`` / ``poor`` / ``failed``, the most likely cause first):
+   RMS, sigmas, focal length and principal point against the image, pose spread (``evidence``), coverage,
+   k-fold cross-validation over views, and what the detections say against the board file (``mismatch``).
+   ``quality`` holds the ``Verdict`` record and ``check_calibration_quality``, which refuses a file marked
+   failed. The verdict only adds: no number of the calibration changes.
 
 ``api.calibrate_camera`` runs the steps; ``result`` holds what it returns (and ``format_report``);
 ``files`` reads and writes one-camera JSON files. Pixels follow OpenCV's convention (centre of the
 top-left pixel = (0, 0)).
 """
 
-from rgbt.errors import IntrinsicsError, TooFewViewsError
+from rgbt.errors import CalibrationQualityError, IntrinsicsError, TooFewViewsError
 from rgbt.intrinsics.api import calibrate_camera
 from rgbt.intrinsics.coverage import image_coverage
 from rgbt.intrinsics.files import load_camera, save_camera
 from rgbt.intrinsics.fit import MODELS
+from rgbt.intrinsics.quality import Verdict, check_calibration_quality
 from rgbt.intrinsics.result import CameraCalibrationResult, Coverage, RejectedCorner, ViewReport, format_report
 from rgbt.intrinsics.uncertainty import parameter_std_from_jacobian
 
@@ -33,6 +39,9 @@ __all__ = [
     "MODELS",
     "IntrinsicsError",
     "TooFewViewsError",
+    "CalibrationQualityError",
+    "Verdict",
+    "check_calibration_quality",
     "ViewReport",
     "RejectedCorner",
     "Coverage",
