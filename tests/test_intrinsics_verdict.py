@@ -189,6 +189,33 @@ def test_too_similar_views_are_named(thermal, rig):
     assert "focal_sigma" in v.causes  # the symptom it explains
 
 
+def test_circle_centres_biased_by_distortion_are_named(thermal):
+    """Circle-grid centres from a detector are centroids of the projected discs: under the strongly distorted
+    thermal lens these lie up to ~1 px from the projected centres, far more than the fit's RMS."""
+    board = Board(rows=4, cols=5, type="circles", spacing_m=0.09, extra={"circle_diameter_m": 0.07})
+    keys = np.arange(20)
+    X = board.keypoint_positions(keys)
+    rng = np.random.default_rng(1)
+    w, h = thermal.image_size
+    dets = []
+    while len(dets) < 12:
+        tilt, phi = math.radians(rng.uniform(10, 45)), rng.uniform(0, 2 * math.pi)
+        R = rotation_matrix(tilt * math.sin(phi), tilt * math.cos(phi), math.radians(rng.uniform(-20, 20)))
+        ray = thermal.undistort_points(np.array([[rng.uniform(0.2, 0.8) * w, rng.uniform(0.2, 0.8) * h]]),
+                                       to_normalized=True)[0]
+        t = np.array([ray[0], ray[1], 1.0]) * rng.uniform(0.45, 0.7) - R @ X.mean(0)
+        uv = thermal.project(X @ R.T + t)
+        if np.all((uv >= 15) & (uv <= [w - 16, h - 16])):
+            dets.append(_Det(keys, uv + rng.normal(0, 0.05, uv.shape), thermal.image_size, []))
+    v = calibrate_camera(dets, board).verdict
+    assert v.status == "poor" and "circle_bias" in v.causes, v.reasons
+    assert v.reasons[v.causes.index("circle_bias")].startswith("circle centres are biased by lens distortion")
+    assert v.evidence["circle_bias"]["bias_max_px"] > 0.5 and v.evidence["circle_bias"]["circle_diameter_m"] == 0.07
+    for d in dets:  # a detector that corrected its centres says so: no bias is assumed
+        d.info["unbiased_centres"] = True
+    assert "circle_bias" not in calibrate_camera(dets, board).verdict.causes
+
+
 # ------------------------------------------------------------------------------------------------ rig
 def _chess_pairs(rig, n, seed, flip=(), shift=()):
     """Exact chessboard projections in both cameras of the rig; ``flip``: pairs whose thermal labels are turned

@@ -11,6 +11,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from rgbt.calibration import CameraModel
 from rgbt.errors import IntrinsicsError
 from rgbt.intrinsics.fit import _Fit, _fit_model
 from rgbt.intrinsics.rejection import _pose_refit, _pose_refit_residuals
@@ -92,6 +93,40 @@ def radial_trend(views: list[_View], residuals: list[np.ndarray], size: tuple[in
     corr = float(np.corrcoef(ra, rb)[0, 1]) if np.ptp(ra) and np.ptp(rb) else 0.0
     out.update(inner_rms_px=_rms(res[inner]), outer_rms_px=_rms(res[outer]), rank_correlation=corr)
     return out
+
+
+def _polygon_centroid(poly: np.ndarray) -> np.ndarray:
+    """Centroid of the region a closed polygon (..., N, 2) encloses (the centroid a blob detector measures)."""
+    x, y = poly[..., 0], poly[..., 1]
+    x1, y1 = np.roll(x, -1, axis=-1), np.roll(y, -1, axis=-1)
+    cr = x * y1 - x1 * y
+    area = cr.sum(axis=-1) / 2
+    return np.stack([((x + x1) * cr).sum(axis=-1), ((y + y1) * cr).sum(axis=-1)], axis=-1) / (6 * area[..., None])
+
+
+def circle_centre_bias(board: Any, model: str, views: list[_View], poses: list[tuple[np.ndarray, np.ndarray]],
+                       K: np.ndarray, D: np.ndarray, size: tuple[int, int]) -> dict[str, Any] | None:
+    """How far the centroid of each projected circle lies from the projection of its centre under the fitted
+    lens model and poses (the bias of centroid-based circle centres; Song et al., CVPR 2024). The circles'
+    diameter is the board's ``extra["circle_diameter_m"]`` (default half the nearest-neighbour spacing, as
+    the board renderer draws them). None for boards other than circle grids."""
+    if getattr(board, "type", "") != "circles" or not views:
+        return None
+    xy = board.keypoint_positions(np.arange(board.rows * board.cols))[:, :2]
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=2)
+    nn = float(np.min(d[d > 0])) if len(xy) > 1 else board.spacing_m
+    radius = float((board.extra or {}).get("circle_diameter_m", 0.5 * nn)) / 2
+    cam = CameraModel(size, K, D, model=model)
+    ang = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    ring = radius * np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1)  # (64, 3)
+    bias = []
+    for v, (R, t) in zip(views, poses, strict=True):
+        rim = (v.obj[:, None, :] + ring[None]) @ R.T + t  # (M, 64, 3) in the camera frame
+        cen = cam.project(v.obj @ R.T + t)
+        bias.append(_polygon_centroid(cam.project(rim.reshape(-1, 3)).reshape(len(v.obj), -1, 2)) - cen)
+    b = np.linalg.norm(np.concatenate(bias), axis=1)
+    return {"circle_diameter_m": 2 * radius, "bias_rms_px": float(np.sqrt(np.mean(b ** 2))),
+            "bias_max_px": float(b.max())}
 
 
 def _symmetry_name(i: int, n: int) -> str:

@@ -22,7 +22,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-from rgbt.intrinsics.evidence import cross_validate, pose_spread, radial_trend, relabelled_pairs, seen_from_behind
+from rgbt.intrinsics.evidence import (
+    circle_centre_bias,
+    cross_validate,
+    pose_spread,
+    radial_trend,
+    relabelled_pairs,
+    seen_from_behind,
+)
 from rgbt.intrinsics.fit import _Fit
 from rgbt.intrinsics.mismatch import find_board_mismatch, point_grid_hint
 from rgbt.intrinsics.quality import Verdict
@@ -51,6 +58,9 @@ THRESHOLDS: dict[str, float] = {
     "coverage_poor": 0.35, "corners_poor": 1,
     # share of the usable views rejected as outliers
     "rejected_poor": 1 / 3,
+    # circle grids: RMS of the centroid bias (projected circle's centroid - its centre's projection) above
+    # max(this, the fit's RMS): the bias is larger than the noise the fit explains
+    "circle_bias_px": 0.1,
     # residuals of the outer half of the frame against the inner half
     "radial_ratio": 2.0, "radial_outer_px": 0.3,
     # rig: held-out board-plane registration RMS, thermal px: max(px, fraction of the thermal diagonal)
@@ -179,8 +189,14 @@ def _cause_findings(ev: dict[str, Any], board: Any, model: str, coverage: Covera
         shown = ", ".join(_label(b) for b in behind[:4]) + (f" and {len(behind) - 4} more" if len(behind) > 4 else "")
         out.append(_Finding("orientation", "poor", f"views disagree about the grid's orientation: {len(behind)} "
                             f"view(s) are labelled mirrored (their poses show the board from behind: {shown})", True))
+    cb = ev.get("circle_bias") or {}
+    if cb and cb["bias_rms_px"] > max(T["circle_bias_px"], ev["rms_px"]):
+        out.append(_Finding("circle_bias", "poor", "circle centres are biased by lens distortion: under this lens "
+                            f"model the centroid of a projected circle lies up to {cb['bias_max_px']:.2f} px (RMS "
+                            f"{cb['bias_rms_px']:.2f} px) from its centre's projection, more than the fit's "
+                            f"{ev['rms_px']:.2f} px RMS; the focal length and distortion absorb that bias", True))
     rad = ev.get("radial") or {}
-    if rad.get("outer_rms_px") is not None:
+    if rad.get("outer_rms_px") is not None and not any(f.code == "circle_bias" for f in out):
         ratio = rad["outer_rms_px"] / max(rad["inner_rms_px"], 1e-12)
         if ratio > T["radial_ratio"] and rad["outer_rms_px"] > T["radial_outer_px"] and rad["rank_correlation"] > 0.2:
             if getattr(board, "type", "") == "circles":
@@ -237,6 +253,12 @@ def judge_camera(model: str, size: tuple[int, int], board: Any, items: list[Any]
         ev["horizontal_fov_deg"] = float(np.degrees(2 * math.atan2(w / 2, K[0, 0])))
     ev.update(pose_spread(views, poses))
     ev["radial"] = radial_trend(views, residuals, size)
+    # Circle centres from a detector (centroids, unless it says it corrected them; plain arrays: unknown).
+    infos = [i.info for i in items if isinstance(getattr(i, "info", None), dict)]
+    if infos and not any(i.get("unbiased_centres") for i in infos):
+        cb = circle_centre_bias(board, model, views, poses, K, fit.D, size)
+        if cb is not None:
+            ev["circle_bias"] = cb
     cv = cross_validate(model, views, fit, size, folds)
     ev["cross_validation"] = cv
     findings = _fit_findings(ev, size, K, std) + _cv_findings(cv, rms, size)
