@@ -35,6 +35,7 @@ from rgbt.intrinsics.mismatch import find_board_mismatch, point_grid_hint
 from rgbt.intrinsics.quality import Verdict
 from rgbt.intrinsics.result import Coverage, ViewReport
 from rgbt.intrinsics.views import _View
+from rgbt.utils.residuals import rms as _rms
 
 __all__ = ["THRESHOLDS", "judge_camera", "rig_verdict"]
 
@@ -238,7 +239,7 @@ def judge_camera(model: str, size: tuple[int, int], board: Any, items: list[Any]
     K = fit.K
     poses = [(cv2.Rodrigues(np.asarray(r, dtype=np.float64).reshape(3, 1))[0], np.asarray(t).reshape(3))
              for r, t in zip(fit.rvecs, fit.tvecs, strict=True)]
-    per_view = np.array([float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))) for r in residuals])
+    per_view = np.array([_rms(r) for r in residuals])
     n_rej = sum(r.status == "rejected" for r in reports)
     ev: dict[str, Any] = {
         "rms_px": rms, "views_used": len(views), "views_rejected": n_rej,
