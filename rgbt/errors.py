@@ -132,3 +132,16 @@ class ImageBudgetError(ImageReadError):
 
     Refused from the header, before a pixel is decoded; the message names the file, its size and the limit.
     """
+
+
+# ---- errors added by the verdict work (keep this block separate) ----
+__all__ += ["CalibrationQualityError"]
+
+
+class CalibrationQualityError(RgbtError, ValueError):
+    """A calibration failed its quality check (or is marked ``quality: failed`` in its file) and the caller
+    asked to refuse it. ``verdict`` holds the verdict (``status``, ``reasons``, ``evidence``) as a dict."""
+
+    def __init__(self, message: str, verdict: dict | None = None) -> None:
+        super().__init__(message)
+        self.verdict = verdict or {}
