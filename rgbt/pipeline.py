@@ -118,6 +118,7 @@ class PrepResult:
     notices: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     verdict: Verdict | None = None
+    unreadable: list[str] = field(default_factory=list)  # why each skipped image could not be read
 
     @property
     def summary(self) -> str:
@@ -364,7 +365,8 @@ def prepare_calibration(options: PrepOptions | None = None, *, log: _Say | None 
     th_files = sorted({*[p.thermal for p in pairing.pairs], *pairing.unpaired_thermal})
     dets_r = _detect(rgb_files, board, "rgb", opts)
     dets_t = _detect(th_files, board, "thermal", opts)
-    for _, e in [(p, d) for p, d in [*dets_r.items(), *dets_t.items()] if not _ok(d)]:
+    unreadable = [str(d) for d in [*dets_r.values(), *dets_t.values()] if not _ok(d)]
+    for e in unreadable:
         say.warn(f"skipped unreadable image: {e}")
     size_r = _check_sizes(dets_r, "RGB")
     size_t = _check_sizes(dets_t, "thermal")
@@ -397,7 +399,7 @@ def prepare_calibration(options: PrepOptions | None = None, *, log: _Say | None 
                              "pairs": len(pairing.pairs), "unpaired": [str(p) for p in pairing.unpaired]}
     verdict = _verdict(calib, res_r, res_t, pts, board)
     return PrepResult(calib, result, pairing, res_r, res_t, pts, checks, [Path(f) for f in inputs],
-                      notices=say.notices, warnings=report_warnings(calib), verdict=verdict)
+                      notices=say.notices, warnings=report_warnings(calib), verdict=verdict, unreadable=unreadable)
 
 
 def _verdict(calib: RigCalibration, res_r: CameraCalibrationResult | None, res_t: CameraCalibrationResult | None,

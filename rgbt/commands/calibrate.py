@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from rgbt.calibration import save_calibration
-from rgbt.commands.calibrate_camera import refuse
+from rgbt.commands.calibrate_camera import EXIT_SKIPPED, refuse
 from rgbt.intrinsics import MODELS
 from rgbt.pipeline import PrepOptions, PrepResult, prepare_calibration
 from rgbt.report import write_report
@@ -39,6 +39,7 @@ then: rgbt report calibration.json --out report/
 exit codes:
   0  calibration written (a poor verdict is printed as warnings; with --force also a failed one)
   2  bad input or settings: one line naming the file or option; nothing written
+  3  calibration written, but some images could not be read (each named with its reason)
   4  the calibration failed its quality check: the cause is printed, nothing is written (no report either)
      and an existing --out file is left as it was; --force writes it anyway, marked
      "quality": {"status": "failed", ...}
@@ -153,8 +154,9 @@ def print_warning(msg: str) -> None:
 def write_outputs(result: PrepResult, out: Path, report: Path | None = None, force: bool = False) -> int:
     """Write the calibration file (and the report), printing the summary, the sweep and the warnings.
 
-    Returns the exit code: 0, or 4 (``EXIT_QUALITY_FAILED``: nothing written) when the calibration failed its
-    quality check and ``force`` is False; with ``force`` it is written, marked ``quality: failed``.
+    Returns the exit code: 0; 3 (``EXIT_SKIPPED``) when it was written but unreadable images were skipped; or 4
+    (``EXIT_QUALITY_FAILED``: nothing written) when the calibration failed its quality check and ``force`` is
+    False; with ``force`` it is written, marked ``quality: failed``.
     """
     print()
     print(result.summary)
@@ -174,6 +176,9 @@ def write_outputs(result: PrepResult, out: Path, report: Path | None = None, for
     if report is not None:
         for p in write_report(out, report):
             print(f"wrote {p}")
+    if result.unreadable:
+        print(f"{len(result.unreadable)} unreadable image(s) were skipped (named above)", file=sys.stderr)
+        return EXIT_SKIPPED
     return 0
 
 

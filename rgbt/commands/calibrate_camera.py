@@ -15,6 +15,8 @@ from rgbt.utils import list_images as _list_image_files
 # Exit code of a calibration that failed its quality check (nothing written); 2 is a bad input (rgbt.cli),
 # 3 an export that skipped files (rgbt export).
 EXIT_QUALITY_FAILED = 4
+# Exit code of a calibration written although some images could not be read (each named on stderr).
+EXIT_SKIPPED = 3
 
 DESCRIPTION = """\
 Detect the board in every image of --images, calibrate the camera, print per-view errors, warnings and the
@@ -33,6 +35,7 @@ EPILOG = """\
 exit codes:
   0  calibration written (a poor verdict is printed as warnings; with --force also a failed one)
   2  bad input or settings: one line naming the file or option; nothing written
+  3  calibration written, but some images could not be read (each named with its reason)
   4  the calibration failed its quality check: the cause is printed, nothing is written and an existing
      --out file is left as it was; --force writes it anyway, marked "quality": {"status": "failed", ...}
 """
@@ -97,4 +100,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: the calibration's quality is poor: {verdict.reasons[0]}")
     save_camera(result.camera, args.out)
     print(f"wrote {args.out}")
-    return 0
+    for _, msg in unreadable:  # the message names the file
+        print(f"rgbt calibrate-camera: skipped unreadable image: {msg}", file=sys.stderr)
+    return EXIT_SKIPPED if unreadable else 0
