@@ -23,11 +23,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from PIL import Image
 
 from rgbt.calibration import RigCalibration, load_calibration
 from rgbt.errors import DatasetError, DatasetNotFoundError
-from rgbt.io import IMAGE_SUFFIXES, ImageReadError, read_image, read_thermal
+from rgbt.io import IMAGE_SUFFIXES, ImageReadError, open_pillow, read_image, read_thermal
 from rgbt.pairing import pair_images, read_csv_rows
 from rgbt.utils import list_images
 from rgbt.warp import RGBTWarp, input_scale
@@ -94,7 +93,8 @@ def read_rgb(path: str | Path, reduction: Callable[[tuple[int, int]], int] | int
         img = read_image(p, color=True)
         return img, (img.shape[1], img.shape[0]), 1
     try:
-        with Image.open(p) as im:  # reads the header only; the file is closed on leaving the block
+        # the header is checked against the pixel budget, then read (only it); closed on leaving the block
+        with open_pillow(p) as im:
             full = im.size
             s = reduction(full) if callable(reduction) else int(reduction)
             if s > 1:
@@ -102,8 +102,8 @@ def read_rgb(path: str | Path, reduction: Callable[[tuple[int, int]], int] | int
                 im.draft("RGB", (max(1, full[0] // s), max(1, full[1] // s)))
             im.load()
             img = np.asarray(im if im.mode == "RGB" else im.convert("RGB"))
-    except Image.DecompressionBombError as e:  # not an OSError: it would escape unnamed
-        raise ImageReadError(f"{p}: refused to decode ({e})") from None
+    except ImageReadError:
+        raise
     except (OSError, ValueError, SyntaxError) as e:
         raise ImageReadError(f"{p}: cannot decode JPEG (corrupt or truncated: {e})") from None
     h, w = img.shape[:2]
@@ -504,7 +504,7 @@ class RGBTDataset(torch.utils.data.Dataset):
             raise ImageReadError(f"{s.rgb}: {e}") from None
         th_np, th_range, th_info = read_thermal_unit(s.thermal, self.thermal_range, mode=self.thermal_mode)
         try:
-            input_scale((th_np.shape[1], th_np.shape[0]), self.calibration.thermal.image_size)
+            input_scale((th_np.shape[1], th_np.shape[0]), self.calibration.thermal.image_size, reduced_only=True)
         except ValueError as e:
             raise ImageReadError(f"{s.thermal}: {e}") from None
 

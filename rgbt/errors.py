@@ -123,5 +123,29 @@ class ShardChecksumError(ShardError):
     """A tar shard's size or sha256 differs from what the export manifest records (or no manifest lists it)."""
 
 
+# ---- errors added by the hostile-inputs work (keep this block separate) ----
+__all__ += ["ImageBudgetError"]
+
+
+class ImageBudgetError(ImageReadError):
+    """An image file claims more pixels than the limit, or less data than its claimed size needs.
+
+    Refused from the header, before a pixel is decoded; the message names the file, its size and the limit.
+    """
+
+
+# ---- errors added by the verdict work (keep this block separate) ----
+__all__ += ["CalibrationQualityError"]
+
+
+class CalibrationQualityError(RgbtError, ValueError):
+    """A calibration failed its quality check (or is marked ``quality: failed`` in its file) and the caller
+    asked to refuse it. ``verdict`` holds the verdict (``status``, ``reasons``, ``evidence``) as a dict."""
+
+    def __init__(self, message: str, verdict: dict | None = None) -> None:
+        super().__init__(message)
+        self.verdict = verdict or {}
+
+
 # ---- errors added by the ray/layouts work (keep this block separate) ----
 # (none: the Ray engine, the layouts and the URL checks raise ExportError / ShardError / MissingDependencyError)
