@@ -26,6 +26,7 @@ import torch
 
 from rgbt.calibration import RigCalibration, load_calibration
 from rgbt.errors import DatasetError, DatasetNotFoundError
+from rgbt.intrinsics.quality import check_calibration_quality
 from rgbt.io import IMAGE_SUFFIXES, ImageReadError, open_pillow, read_image, read_thermal
 from rgbt.pairing import pair_images, read_csv_rows
 from rgbt.utils import list_images
@@ -284,6 +285,9 @@ class RGBTDataset(torch.utils.data.Dataset):
             radiometric JPEG, grey files as stored, false-colour files through their palette).
         on_error: ``"raise"`` (default): a sample whose files cannot be read raises (``ImageReadError``,
             ``DatasetError``, naming the file). ``"skip"``: see *Skipping bad files* below.
+        accept_failed_calibration: use a calibration marked ``quality: failed`` (written with ``--force``)
+            anyway; by default it raises ``CalibrationQualityError`` naming the recorded cause.
+            ``self.calibration_quality`` is "good", "poor", "failed" or "unknown" (no record).
         skip_log_dir: with ``on_error="skip"``, the folder where every process (each DataLoader worker)
             records the files it skipped, one ``skipped-HOST-PID.jsonl`` each (default: a temporary
             folder removed with the dataset). ``skipped_files()`` reads them.
@@ -312,10 +316,15 @@ class RGBTDataset(torch.utils.data.Dataset):
                  distance_m: float | None = None, transforms: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
                  thermal_range: tuple[float, float] | None = None, mask_frame: str = "thermal",
                  ignore_index: int = 255, reduced_decode: bool = True, thermal_mode: str = "auto",
-                 on_error: str = "raise", skip_log_dir: str | Path | None = None) -> None:
+                 on_error: str = "raise", skip_log_dir: str | Path | None = None,
+                 accept_failed_calibration: bool = False) -> None:
         if on_error not in _ON_ERROR:
             raise ValueError(f"on_error must be 'raise' or 'skip', got {on_error!r}")
         self.calibration = load_calibration(calibration)
+        # a calibration written with --force although it failed its quality check is refused unless accepted
+        self.calibration_quality = check_calibration_quality(
+            self.calibration, accept=accept_failed_calibration,
+            what=None if isinstance(calibration, RigCalibration) else str(calibration))
         self.samples: list[RGBTPair] = [_as_pair(p) for p in pairs]
         with_mask = {s.mask is not None for s in self.samples}
         if len(with_mask) > 1:

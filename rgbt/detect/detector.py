@@ -93,6 +93,8 @@ def detect(image: np.ndarray, board: Board, *, camera: str = "auto", backend: st
         "preprocess": "raw" if cam == "rgb" and gray.dtype == np.uint8 else "percentile stretch",
         "counts": {k: v for p in pols for k, v in search.found[p].counts.items()},
     }
+    if f.foreign:  # decoded ids the board file does not have: evidence for a wrong board file
+        info["foreign_ids"] = sorted(f.foreign)
     if cam == "thermal" and len(flats) > 1:
         info["flatten"] = "both"
     elif flats[0]:
