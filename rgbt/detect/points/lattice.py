@@ -86,8 +86,8 @@ class _Grower:
         changed = True
         while changed and len(self.pos) < self.cap:
             changed = False
-            frontier = sorted({(q[0] + d0, q[1] + d1) for q in self.pos for d0, d1 in ((1, 0), (-1, 0), (0, 1), (0, -1))}
-                              - set(self.pos) - tried)
+            steps = ((1, 0), (-1, 0), (0, 1), (0, -1))
+            frontier = sorted({(q[0] + d0, q[1] + d1) for q in self.pos for d0, d1 in steps} - set(self.pos) - tried)
             for p in frontier:
                 pred = self._predict(p)
                 if pred is None:
