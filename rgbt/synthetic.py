@@ -92,8 +92,16 @@ class SyntheticRig:
     """Exact cameras and rig pose, plus renderers for board and facade views."""
 
     def __init__(self, rgb: CameraModel, thermal: CameraModel, R: np.ndarray, t: np.ndarray,
-                 board: Board = DEFAULT_BOARD, seed: int = 0) -> None:
+                 board: Board = DEFAULT_BOARD, seed: int = 0, *, blur_px: dict[str, float] | None = None,
+                 thermal_ink: str = "hot") -> None:
+        """``blur_px``: optical blur sigma per camera (default rgb 0.6, thermal 1.0). ``thermal_ink``: how the
+        board's ink (tags, squares, circles) reads in the thermal image: ``"hot"`` (bright, the default: vinyl
+        on metal) or ``"cold"`` (dark on a warm board)."""
+        if thermal_ink not in ("hot", "cold"):
+            raise ValueError(f"thermal_ink must be 'hot' or 'cold', got {thermal_ink!r}")
         self.rgb, self.thermal = rgb, thermal
+        self.blur_px = {"rgb": 0.6, "thermal": 1.0, **(blur_px or {})}
+        self.thermal_ink = thermal_ink
         self.R, self.t = np.asarray(R, float), np.asarray(t, float).reshape(3)
         self.board = board
         self.seed = seed
@@ -145,6 +153,43 @@ class SyntheticRig:
             phi = rng.uniform(0, 2 * math.pi)
             R_b = rotation_matrix(tilt * math.sin(phi), tilt * math.cos(phi), math.radians(rng.uniform(-25, 25)))
             poses.append((R_b, C - R_b @ centre_board))
+        return poses
+
+    def filling_poses(self, n: int, seed: int = 0, camera: str = "thermal", fill: tuple[float, float] = (0.55, 0.9),
+                      max_tilt_deg: float = 40.0, roll_deg: float = 30.0, border_px: float = 3.0,
+                      board: Board | None = None, max_tries: int = 20000) -> list[tuple[np.ndarray, np.ndarray]]:
+        """``n`` board→RGB poses with the board close to ``camera``, filling ``fill`` of its frame width.
+
+        Each board is entirely in ``camera``'s view (every circle of a circle grid, the outline of other
+        boards, ``border_px`` inside the frame, inside the lens model's valid field), seen from the front at
+        a tilt up to ``max_tilt_deg`` and a roll up to ``roll_deg``; aim points spread over the frame.
+        """
+        board = board or self.board
+        cam = self.camera(camera)
+        rng = np.random.default_rng(seed)
+        w, h = cam.image_size
+        edge = _drawn_outline(board)
+        centre = (edge.min(0) + edge.max(0)) / 2
+        width_m = float(edge[:, 0].max() - edge[:, 0].min())
+        poses: list[tuple[np.ndarray, np.ndarray]] = []
+        for _ in range(max_tries):
+            if len(poses) >= n:
+                break
+            f = rng.uniform(*fill)
+            d = cam.K[0, 0] * width_m / (f * w)
+            tilt = math.radians(max_tilt_deg) * math.sqrt(rng.uniform(0, 1))
+            phi = rng.uniform(0, 2 * math.pi)
+            roll = math.radians(rng.uniform(-roll_deg, roll_deg))
+            R_c = rotation_matrix(tilt * math.sin(phi), tilt * math.cos(phi), roll)
+            u = w / 2 + rng.uniform(-1, 1) * (1 - f) * w / 2
+            v = h / 2 + rng.uniform(-1, 1) * max(0.0, 1 - f * w / h) * h / 2
+            ray = cam.undistort_points(np.array([[u, v]]), to_normalized=True)[0]
+            t_c = np.array([ray[0], ray[1], 1.0]) * d - R_c @ centre
+            if not _in_view(cam, edge @ R_c.T + t_c, R_c, border_px):
+                continue
+            poses.append((R_c, t_c) if camera == "rgb" else (self.R.T @ R_c, self.R.T @ (t_c - self.t)))
+        if len(poses) < n:
+            raise ValueError(f"only {len(poses)} of {n} poses keep the board in view at fill {fill}")
         return poses
 
     # -------------------------------------------------------------------------------- rendering
@@ -309,7 +354,7 @@ class SyntheticRig:
         light = 0.85 + 0.3 * _smooth_noise((h, w), rng, 2, 1.0)[..., None]
         board_col = ink + (plate - ink) * alb[..., None]
         img = _block_mean(np.where(inside[..., None], board_col, bg) * light, self.supersample["rgb"])
-        img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.6)
+        img = _blur(img.astype(np.float32), self.blur_px["rgb"])
         img = img * 255 + rng.normal(0, 2.0, img.shape)
         return np.clip(img, 0, 255).astype(np.uint8)
 
@@ -325,14 +370,49 @@ class SyntheticRig:
             bg = 0.45 + 0.15 * _bricks(qx, qy, scale=1.5)
         else:
             bg = 0.50 + 0.12 * _smooth_noise((h, w), rng, 4, 1.0)
-        temp = np.where(inside, metal + (vinyl - metal) * (1.0 - alb), bg)
+        plate_t, ink_t = (metal, vinyl) if self.thermal_ink == "hot" else (vinyl, metal)
+        temp = np.where(inside, plate_t + (ink_t - plate_t) * (1.0 - alb), bg)
         yy, xx = np.mgrid[0:h, 0:w]
         r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
         temp = temp * (1.0 - 0.12 * r2) + 0.05 * (xx / w)  # vignetting and a sensor gradient
         temp = _block_mean(temp, self.supersample["thermal"])
-        temp = cv2.GaussianBlur(temp.astype(np.float32), (0, 0), 1.0)
+        temp = _blur(temp.astype(np.float32), self.blur_px["thermal"])
         img = temp * 255 + rng.normal(0, 2.5, temp.shape)
         return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _drawn_outline(board: Board) -> np.ndarray:
+    """Board points (K, 3) that must be in view for the whole board to be: every circle's boundary of a circle
+    grid (radius as ``rgbt.board`` draws it: ``circle_diameter_m``, else half the nearest-neighbour spacing),
+    the sampled outline of other boards."""
+    if board.type == "circles":
+        nn = board.spacing_m if board.symmetric else board.spacing_m * math.sqrt(2)
+        r = float(board.extra.get("circle_diameter_m", 0.5 * nn)) / 2
+        th = np.linspace(0, 2 * math.pi, 24, endpoint=False)
+        ring = np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], axis=1) * r
+        X0 = board.keypoint_positions(pattern_valid_keys(board))
+        return (X0[:, None] + ring[None]).reshape(-1, 3)
+    corners = board.outline_m
+    s = np.linspace(0, 1, 16, endpoint=False)[:, None]
+    return np.concatenate([corners[i] + s * (corners[(i + 1) % 4] - corners[i]) for i in range(4)])
+
+
+def _in_view(cam: CameraModel, Xc: np.ndarray, R_c: np.ndarray, border_px: float) -> bool:
+    """All camera-frame points (K, 3) in front, ``border_px`` inside the frame, in the model's valid field,
+    and the board seen from the front."""
+    if np.any(Xc[:, 2] <= 0) or float(Xc.mean(0) @ R_c[:, 2]) <= 0:
+        return False
+    uv = cam.project(Xc)
+    w, h = cam.image_size
+    if not np.all((uv >= border_px) & (uv <= np.array([w - 1, h - 1]) - border_px)):
+        return False
+    back = cam.undistort_points(uv, to_normalized=True)
+    return bool(np.all(np.linalg.norm(back - Xc[:, :2] / Xc[:, 2:3], axis=1) < 1e-6))
+
+
+def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian optical blur of ``sigma`` px (none for 0)."""
+    return cv2.GaussianBlur(img, (0, 0), sigma) if sigma > 0 else img
 
 
 def _block_mean(img: np.ndarray, ss: int) -> np.ndarray:
@@ -374,23 +454,44 @@ def _random_camera(rng: np.random.Generator, size: tuple[int, int], focal: tuple
     return CameraModel(size, K, [rng.uniform(*r) for r in dist])
 
 
+_RGB_DIST = [(-0.12, -0.05), (0.02, 0.08), (-5e-4, 5e-4), (-5e-4, 5e-4), (-0.02, 0.0)]
+_THERMAL_DIST = [(-0.38, -0.30), (0.10, 0.18), (-1e-3, 1e-3), (-1e-3, 1e-3), (-0.03, 0.0)]
+
+
+def _dist_ranges(default: list[tuple[float, float]], given: Any) -> list[tuple[float, float]]:
+    """Distortion ranges: ``given`` replaces the defaults (a number fixes a coefficient, a pair is a range)."""
+    if given is None:
+        return default
+    out = list(default)
+    for i, v in enumerate(given):
+        if v is not None:
+            out[i] = (float(v), float(v)) if np.isscalar(v) else (float(v[0]), float(v[1]))
+    return out
+
+
 def make_rig(seed: int = 0, rgb_size: tuple[int, int] = (2400, 1800), thermal_size: tuple[int, int] = (640, 512),
-             baseline_m: float | None = None, board: Board | None = None) -> SyntheticRig:
+             baseline_m: float | None = None, board: Board | None = None, *,
+             rgb_focal: tuple[float, float] = (0.78, 0.9), thermal_focal: tuple[float, float] = (1.05, 1.2),
+             rgb_dist: Any = None, thermal_dist: Any = None, **rig_kwargs: Any) -> SyntheticRig:
     """A random but realistic rig: wide RGB camera with mild distortion, narrower thermal with strong barrel.
 
     The baseline (2–3 cm by default, mostly along x) and a rotation of up to ~1° per axis are random.
+    ``rgb_focal`` / ``thermal_focal``: focal length range as a fraction of the image width.
+    ``rgb_dist`` / ``thermal_dist``: (k1, k2, p1, p2, k3), each a number (fixed), a (lo, hi) range or None
+    (the default range; thermal k1 -0.38..-0.30, k2 0.10..0.18), e.g. ``thermal_dist=(-0.45, 0.2)`` for
+    k1 = -0.45. ``rig_kwargs`` go to :class:`SyntheticRig` (``blur_px``, ``thermal_ink``).
     """
     rng = np.random.default_rng(seed)
-    rgb = _random_camera(rng, rgb_size, focal=(0.78, 0.9), aspect=0.002, centre=0.01,
-                         dist=[(-0.12, -0.05), (0.02, 0.08), (-5e-4, 5e-4), (-5e-4, 5e-4), (-0.02, 0.0)])
-    thermal = _random_camera(rng, thermal_size, focal=(1.05, 1.2), aspect=0.003, centre=0.015,
-                             dist=[(-0.38, -0.30), (0.10, 0.18), (-1e-3, 1e-3), (-1e-3, 1e-3), (-0.03, 0.0)])
+    rgb = _random_camera(rng, rgb_size, focal=rgb_focal, aspect=0.002, centre=0.01,
+                         dist=_dist_ranges(_RGB_DIST, rgb_dist))
+    thermal = _random_camera(rng, thermal_size, focal=thermal_focal, aspect=0.003, centre=0.015,
+                             dist=_dist_ranges(_THERMAL_DIST, thermal_dist))
     b = baseline_m if baseline_m is not None else rng.uniform(0.02, 0.03)
     direction = np.array([rng.choice([-1.0, 1.0]), rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1)])
     t = direction / np.linalg.norm(direction) * b
     R = rotation_matrix(*np.radians(rng.uniform(-1.0, 1.0, 3)))
     return SyntheticRig(rgb, thermal, R, t,
-                        board=board or DEFAULT_BOARD, seed=seed)
+                        board=board or DEFAULT_BOARD, seed=seed, **rig_kwargs)
 
 
 def _view_record(view: SyntheticView, rgb_rel: str, th_rel: str) -> dict[str, Any]:

@@ -107,6 +107,16 @@ def _ellipse_of(contour: np.ndarray, shape: tuple[int, int], min_area: float,
     return cx, cy, a, b, theta, area, resid / (0.8 + 0.06 * b)
 
 
+def _holes_area(contours: list[np.ndarray], hier: np.ndarray, k: int) -> float:
+    """Total area of the holes of outer contour ``k`` (``RETR_CCOMP`` hierarchy)."""
+    total = 0.0
+    j = int(hier[k][2])
+    while j != -1:
+        total += float(cv2.contourArea(contours[j]))
+        j = int(hier[j][0])
+    return total
+
+
 def find_ellipses(gray: np.ndarray, dark: bool, n_circles: int) -> Ellipses:
     """Candidate ellipses of one polarity (``dark``: dark circles on a bright board) in a uint8 image."""
     h, w = gray.shape
@@ -116,12 +126,13 @@ def find_ellipses(gray: np.ndarray, dark: bool, n_circles: int) -> Ellipses:
         contours, hier = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
         if hier is None:
             continue
-        for c, hr in zip(contours, hier[0], strict=True):
+        hier = hier[0]
+        for k, (c, hr) in enumerate(zip(contours, hier, strict=True)):
             if hr[3] != -1:
                 continue  # a hole's boundary: the other polarity's blob
             e = _ellipse_of(c, (h, w), lo, hi)
-            if e is not None:
-                found.append(e)
+            if e is not None and _holes_area(contours, hier, k) < 0.1 * e[5]:
+                found.append(e)  # a ring around a blob of the other polarity is not a circle
     if not found:
         return Ellipses.empty()
     arr = np.asarray(found, dtype=np.float64)
