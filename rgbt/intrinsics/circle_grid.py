@@ -204,7 +204,7 @@ def _joint(items: Sequence[Any], res: CameraCalibrationResult, board: Board, r: 
 
 
 def calibrate_circle_grid(detections: Sequence[Any], board: Board, model: str = "pinhole-radtan",
-                          image_size: tuple[int, int] | None = None, *, rounds: int = 2, joint: bool = True,
+                          image_size: tuple[int, int] | None = None, *, rounds: int = 1, joint: bool = True,
                           radius_m: float | None = None, **kwargs: Any) -> CameraCalibrationResult:
     """``calibrate_camera`` with unbiased circle centres (for other board types: ``calibrate_camera`` itself).
 

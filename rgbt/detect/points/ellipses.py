@@ -8,11 +8,14 @@ number of circles on the board (not OpenCV's blob-detector defaults). Duplicates
 binarisations are merged.
 
 Centres: :func:`area_centroids` measures each circle's *area centroid* (the first moment of its imaged
-region) with sub-pixel accuracy: inside a window a little larger than the ellipse, each pixel's weight is
-its fraction of "circle" between a local plane fitted to the board around the circle and one fitted to the
-circle's core, so a linear illumination or temperature gradient does not shift the centroid, and blur
-(which preserves first moments) does not either. That centroid is not the projection of the circle's
-centre under perspective and lens distortion; ``rgbt.intrinsics.conics`` corrects it with the lens model.
+region, bounded by the edge's mid-level crossing) with sub-pixel accuracy: inside a window a little larger
+than the ellipse, each pixel's weight is its fraction of "circle" between a local plane fitted to the board
+around the circle and one fitted to the circle's core, steepened about the mid level (slope 2, clipped to
+0..1). Inside and outside then weigh exactly 1 and 0, so uneven light or board temperature over a large
+circle does not shift the centroid (with the plain fraction it did, by up to 0.3 px on synthetic views
+with 90 px circles), and a blurred edge keeps its mid-level crossing. That centroid is not the projection
+of the circle's centre under perspective and lens distortion; ``rgbt.intrinsics.conics`` corrects it with
+the lens model.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ import cv2
 import numpy as np
 
 __all__ = ["Ellipses", "area_centroids", "find_ellipses", "size_limits"]
+
+_STEEP = 2.0  # slope of the pixel weight about the mid level (1 would be the plain fraction of "circle")
 
 
 @dataclass
@@ -213,7 +218,10 @@ def _one_centroid(img: np.ndarray, c: np.ndarray, a: float, b: float, theta: flo
     contrast = lev_fg - lev_bg
     if abs(fg[0] - bg[0]) < 3.0 or np.any(np.sign(contrast) != np.sign(fg[0] - bg[0])):
         return None
-    wgt = np.clip((vals[win] - lev_bg) / contrast, -0.5, 1.5)
+    # The fraction of "circle", steepened about the mid level: inside and outside read exactly 1 and 0, so
+    # the level models need not be right there, and the edge's mid-level crossing (where a blurred edge
+    # sits) keeps its place.
+    wgt = np.clip(0.5 + _STEEP * ((vals[win] - lev_bg) / contrast - 0.5), 0.0, 1.0)
     m = float(wgt.sum())
     if m <= 0:
         return None
