@@ -27,6 +27,7 @@ import numpy as np
 
 from rgbt.board import Board
 from rgbt.calibration import CameraModel
+from rgbt.detect.points.labels import consistent_labels
 from rgbt.detect.result import Detections
 from rgbt.errors import IntrinsicsError
 from rgbt.intrinsics.api import calibrate_camera
@@ -220,11 +221,15 @@ def calibrate_circle_grid(detections: Sequence[Any], board: Board, model: str = 
     Returns:
         a ``CameraCalibrationResult``; ``camera.extra["circle_centres"]`` says how (radius and its source,
         mean and largest correction, fx and RMS per step). Its residuals are measured minus predicted
-        centroids. ``unbiased_detections(detections, result, board)`` gives the corrected points.
+        centroids, its keys follow one labelling for the whole set (``rgbt.detect.points.labels.
+        consistent_labels``). ``unbiased_detections(consistent_labels(detections, board), result, board)``
+        gives the corrected points.
     """
-    items = list(detections)
+    if board.type != "circles":
+        return calibrate_camera(detections, board, model, image_size, **kwargs)
+    items = consistent_labels(detections, board)
     res = calibrate_camera(items, board, model, image_size, **kwargs)
-    if board.type != "circles" or (rounds <= 0 and not joint):
+    if rounds <= 0 and not joint:
         return res
     source = "given" if radius_m is not None else "board file"
     r = radius_m if radius_m is not None else board_circle_radius(board)
