@@ -27,7 +27,6 @@ import numpy as np
 
 from rgbt.board import Board
 from rgbt.calibration import CameraModel
-from rgbt.detect.points.labels import consistent_labels
 from rgbt.detect.result import Detections
 from rgbt.errors import IntrinsicsError
 from rgbt.intrinsics.api import calibrate_camera
@@ -40,7 +39,8 @@ __all__ = ["calibrate_circle_grid", "unbiased_detections"]
 
 
 def _item_points(item: Any) -> tuple[np.ndarray, np.ndarray, str | None] | None:
-    if isinstance(item, BaseException):
+    """(keys, uv, path) of an item, None for anything without points (a read error, a message)."""
+    if isinstance(item, (BaseException, str)) or item is None:
         return None
     keys, uv, path, _size, _reason = _as_points(item, False)
     return np.asarray(keys, np.int64).reshape(-1), np.asarray(uv, np.float64).reshape(-1, 2), path
@@ -221,13 +221,13 @@ def calibrate_circle_grid(detections: Sequence[Any], board: Board, model: str = 
     Returns:
         a ``CameraCalibrationResult``; ``camera.extra["circle_centres"]`` says how (radius and its source,
         mean and largest correction, fx and RMS per step). Its residuals are measured minus predicted
-        centroids, its keys follow one labelling for the whole set (``rgbt.detect.points.labels.
-        consistent_labels``). ``unbiased_detections(consistent_labels(detections, board), result, board)``
-        gives the corrected points.
+        centroids. ``unbiased_detections(detections, result, board)`` gives the corrected points. The
+        detections' labels are used as they are: any of a symmetric board's labellings is a valid view for
+        one camera; ``rgbt.detect.points.labels.consistent_labels`` makes them one for a whole set.
     """
     if board.type != "circles":
         return calibrate_camera(detections, board, model, image_size, **kwargs)
-    items = consistent_labels(detections, board)
+    items = list(detections)
     res = calibrate_camera(items, board, model, image_size, **kwargs)
     if rounds <= 0 and not joint:
         return res
