@@ -30,7 +30,8 @@ from rgbt.board import Board, load_board
 from rgbt.calibration import CameraModel, RigCalibration
 from rgbt.detect import Detections, detect, detect_files
 from rgbt.errors import CalibrationError, IntrinsicsError, PairingError, RigError
-from rgbt.intrinsics import CameraCalibrationResult, calibrate_camera, load_camera
+from rgbt.intrinsics import CameraCalibrationResult, load_camera
+from rgbt.intrinsics.circle_grid import calibrate_circle_grid
 from rgbt.pairing import ImagePair, PairingResult, pair_images
 from rgbt.report import report_warnings
 from rgbt.rig.calibrate import RigResult, calibrate_rig
@@ -182,8 +183,8 @@ def _camera(dets: dict[Path, _Det], board: Board, model: str, given: CameraModel
             raise CalibrationError(f"{given_path}: this {label} calibration is for {given.image_size[0]}x"
                                    f"{given.image_size[1]} images, but the {label} images are {size[0]}x{size[1]}")
         return given, None
-    res = calibrate_camera([d for d in dets.values() if _ok(d)], board, model=model, name=f"{label} camera",
-                           include_centres=include_centres)
+    res = calibrate_circle_grid([d for d in dets.values() if _ok(d)], board, model=model, name=f"{label} camera",
+                                include_centres=include_centres)  # = calibrate_camera for boards other than circles
     return res.camera, res
 
 

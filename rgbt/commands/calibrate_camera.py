@@ -7,7 +7,8 @@ from pathlib import Path
 
 from rgbt.board import load_board
 from rgbt.detect import detect_files
-from rgbt.intrinsics import MODELS, IntrinsicsError, calibrate_camera, format_report, save_camera
+from rgbt.intrinsics import MODELS, IntrinsicsError, format_report, save_camera
+from rgbt.intrinsics.circle_grid import calibrate_circle_grid
 from rgbt.utils import IMAGE_SUFFIXES
 from rgbt.utils import list_images as _list_image_files
 
@@ -49,8 +50,9 @@ def run(args: argparse.Namespace) -> int:
     paths = list_images(args.images)
     detections, unreadable = detect_files(paths, board, camera=args.camera, progress=not args.no_progress)
     name = f"{args.images}" if args.camera == "auto" else f"{args.camera} camera ({args.images})"
-    result = calibrate_camera(detections, board, model=args.model, name=name, failures=unreadable,
-                              include_centres=args.include_centres, min_views=args.min_views)
+    # circle grids: unbiased circle centres; any other board: calibrate_camera itself
+    result = calibrate_circle_grid(detections, board, model=args.model, name=name, failures=unreadable,
+                                   include_centres=args.include_centres, min_views=args.min_views)
     print(format_report(result))
     save_camera(result.camera, args.out)
     print(f"wrote {args.out}")
