@@ -8,7 +8,9 @@ names the sets it could not find. ``scripts/validate_real.py`` prints the table.
 
 Targets (issue 5): the Kalibr AprilGrid images give their known tag counts; the VimsLab heated boards
 are found in 16/16 thermal and >= 14/16 RGB frames; the MRT coded checkerboard gives a calibration;
-the DJI M2EA R-JPEG gives its raw 640x512 uint16 array with plausible counts.
+the DJI M2EA R-JPEG gives its raw 640x512 uint16 array with plausible counts. Issue 9: the discocal RGB
+circle grid is found in >= 12 of 13 views and its unbiased-centre calibration lands within 0.2% of the
+authors' fx at RMS <= 0.1 px.
 
 This is a benchmark with hard-coded per-dataset counts, so it lives beside the package (``benchmarks/``),
 not in the installed ``rgbt`` wheel; ``tests/test_realdata.py`` runs it where the data is present.
@@ -31,6 +33,7 @@ from rgbt.board import Board, load_board
 from rgbt.calibration import CameraModel
 from rgbt.detect import detect_file
 from rgbt.intrinsics import calibrate_camera
+from rgbt.intrinsics.circle_grid import calibrate_circle_grid
 from rgbt.io import read_thermal
 from rgbt.patterns import pattern_valid_keys
 from rgbt.rig import board_pose, calibrate_rig, pair_points
@@ -44,7 +47,11 @@ SETS = (
     "mrt_thermal_coded_checkerboard",
     "m2ea_dji_irmapper",
     "sean85914_realsense_thermal_pair",
+    "discocal_rgb_circlegrid",
 )
+
+# discocal's own unbiased-conic calibration (calibration_result.yaml beside the images; SOURCE.txt)
+DISCOCAL_REFERENCE = {"fx": 496.293, "fy": 496.357, "cx": 717.485, "cy": 572.079, "std_fx": 0.470, "rms_px": 0.0573}
 
 # Expected tag counts (aprilgrid-rs tests/test_detector.rs).
 APRILGRID_EXPECTED = {"iphone": 66, "EuRoC": 36, "TUM_VI": 36, "right": 36, "r45": 36, "top": 36, "two_boards": 72}
@@ -115,6 +122,9 @@ def _board_for(set_name: str, data: Path | None, item: str) -> Board:
         # at rows 3-6, columns 4-7 (read off targets/60x45cm_11x9Features_AruCo3x3_4Overlap.png).
         return Board(rows=9, cols=11, type="chessboard", square_size_m=0.0505, hidden_squares=(3, 4, 4, 4),
                      name="mrt-coded-11x9")
+    if set_name == "discocal_rgb_circlegrid":  # 4 x 3 symmetric grid, radius 0.035 m, spacing 0.09 m (SOURCE.txt)
+        return Board(rows=3, cols=4, type="circles", spacing_m=0.09, extra={"circle_diameter_m": 0.07},
+                     name="discocal-4x3")
     if set_name == "sean85914_realsense_thermal_pair":
         # 8 x 6 squares -> 7 x 5 inner corners; the square size is not stated (30 mm assumed: only
         # the scale of the poses depends on it, no number in the table does).
@@ -368,12 +378,49 @@ def _check_sean(root: Path, progress: bool) -> list[Row]:
     return rows
 
 
+def _check_discocal(root: Path, progress: bool) -> list[Row]:
+    """Circle grid of big circles (diameter 0.78 of the spacing), hand-held close: views found, the plain
+    centroid calibration (biased) and the unbiased one against the authors' reference."""
+    board = board_for("discocal_rgb_circlegrid")
+    files = list_images(root, (".png",))
+    dets = [_detect(f, board, "rgb") for f in files]
+    found = [d for d in dets if len(d) == board.rows * board.cols]
+    _log(progress, f"  discocal: {len(found)}/{len(files)} grids")
+    ref = DISCOCAL_REFERENCE
+    rows = [Row("discocal", "circle grid views", len(files), f"{len(found)}/{len(files)}",
+                reference=f"target >= {len(files) - 1}", ok=len(found) >= len(files) - 1,
+                note="; ".join(sorted({d.reason for d in dets if not len(d) and d.reason})),
+                values={"found": len(found)})]
+    if len(found) < 4:
+        return rows
+    size = found[0].image_size
+    for item, fn in (("centroid calibration (biased)", calibrate_camera),
+                     ("unbiased circle centres", calibrate_circle_grid)):
+        res = fn(found, board, "pinhole-radtan", image_size=size)
+        rms, txt, vals = _fmt_cal(res)
+        d_fx = (vals["fx"] / ref["fx"] - 1) * 100
+        vals["fx_error_pct"] = d_fx
+        unbiased = fn is calibrate_circle_grid
+        ok = (abs(d_fx) <= 0.2 and vals["rms_px"] <= 0.1 and vals["views_used"] >= len(files) - 1) if unbiased else None
+        note = f"fx {d_fx:+.2f}% of the reference ({(vals['fx'] - ref['fx']) / ref['std_fx']:+.1f} sigma)"
+        if unbiased:
+            cc = res.camera.extra.get("circle_centres", {})
+            note += (f"; centroid corrections {cc.get('mean_correction_px', 0):.2f} px mean, "
+                     f"{cc.get('max_correction_px', 0):.2f} px max; radius {cc.get('radius_m')} m "
+                     f"(images say {cc.get('radius_estimated_m')} m)")
+        rows.append(Row("discocal", item, len(found), f"{vals['views_used']} views", rms=rms, ok=ok, note=note,
+                        reference=f"{txt}; reference fx {ref['fx']:.2f} ± {ref['std_fx']:.2f}, RPE {ref['rms_px']}",
+                        values=vals))
+    return rows
+
+
 _CHECKS: dict[str, Callable[..., list[Row]]] = {
     "aprilgrid_rs_tag36h11": _check_aprilgrid,
     "vimslab_thermal_rgb_checkerboard": _check_vimslab,
     "mrt_thermal_coded_checkerboard": _check_mrt,
     "m2ea_dji_irmapper": _check_m2ea,
     "sean85914_realsense_thermal_pair": _check_sean,
+    "discocal_rgb_circlegrid": _check_discocal,
 }
 
 
