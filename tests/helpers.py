@@ -21,6 +21,7 @@ from rgbt.calibration import CameraModel, RigCalibration, load_calibration, save
 from rgbt.cli import main as cli_main
 from rgbt.dataset import RGBTDataset
 from rgbt.intrinsics import CameraCalibrationResult, save_camera
+from rgbt.intrinsics.conics import board_circle_radius, projected_centroids
 from rgbt.rig import PairPoints, match_keypoints
 from rgbt.synthetic import SyntheticRig, facade_board, generate_dataset, load_ground_truth, make_rig, rotation_matrix
 
@@ -503,3 +504,35 @@ def upright(board, res) -> float:
     p = cv2.perspectiveTransform(np.array([[[0.0, 0.0], [0.01, 0.0]]]) + X.mean(0), H)[0]
     d = p[1] - p[0]
     return float(d[0] / np.linalg.norm(d))
+
+
+# --- circle grids as photographed, unbiased centres (issue 9; tests/test_detect_points_circles_grid.py,
+# tests/test_intrinsics_conics.py) ------------------------------------------------------------------------
+# the shared real set's board: a 4 x 3 symmetric grid, diameter 0.78 of the spacing
+BIG_CIRCLES = Board(rows=3, cols=4, type="circles", spacing_m=0.09, extra={"circle_diameter_m": 0.07})
+# like the held-out thermal set: diameter 2/3 of the spacing
+THERMAL_CIRCLES = Board(rows=3, cols=4, type="circles", spacing_m=0.09, extra={"circle_diameter_m": 0.06})
+ASYM_CIRCLES = Board(rows=7, cols=3, type="circles", spacing_m=0.03, symmetric=False,
+                     extra={"circle_diameter_m": 0.03})  # diameter 0.71 of the nearest-neighbour spacing
+
+
+def circle_rig(board: Board, seed: int = 0, k1: float = -0.45, k2: float = 0.2, thermal_ink: str = "hot",
+               rgb_size: tuple[int, int] = (320, 240), **kw) -> SyntheticRig:
+    """A rig whose thermal camera has strong barrel distortion (k1, k2; fx = 0.69 of the width, as the
+    held-out thermal circle set), for circle-grid views; a small RGB image by default (rendered, unused)."""
+    return make_rig(seed, rgb_size=rgb_size, thermal_focal=(0.69, 0.69), thermal_dist=(k1, k2), board=board,
+                    thermal_ink=thermal_ink, **kw)
+
+
+def circle_views(rig: SyntheticRig, board: Board, n: int, seed: int = 1, fill=(0.4, 0.8), camera="thermal", **kw):
+    """``n`` rendered views with the board close to ``camera`` (every circle in view), and their poses."""
+    poses = rig.filling_poses(n, seed=seed, camera=camera, fill=fill, board=board, **kw)
+    return [rig.render_board_view(p, 100 * seed + i, board=board) for i, p in enumerate(poses)], poses
+
+
+def true_centroids(rig: SyntheticRig, board: Board, camera: str, pose, keys) -> np.ndarray:
+    """Exact area centroids (M, 2) of the imaged circles ``keys`` (what a detector should measure)."""
+    R, t = rig.to_camera(camera, *pose)
+    _c, cen, _a, _ = projected_centroids(board, keys, rig.camera(camera), cv2.Rodrigues(R)[0], t,
+                                         board_circle_radius(board))
+    return cen

@@ -158,6 +158,9 @@ def find_circles(gray: np.ndarray, board: Board, *, polarity: str = "auto") -> P
             if res is not None:
                 return res
     for pol in pols:
+        m = matches[pol]
+        if m is not None and m.n_found > need:
+            continue  # a bigger grid than the board file's: OpenCV would return a part of it
         found = _by_opencv(gray, board, pol, cands[pol])
         if found is not None:
             keys0, idx, method = found
