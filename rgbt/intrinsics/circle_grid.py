@@ -245,8 +245,12 @@ def calibrate_circle_grid(detections: Sequence[Any], board: Board, model: str = 
         history.append({"step": f"corrected {k + 1}", "fx": round(float(res.camera.K[0, 0]), 4),
                         "rms_px": round(res.rms_px, 5)})
     if joint:
-        res = _joint(items, res, board, r)
-        history.append({"step": "joint", "fx": round(float(res.camera.K[0, 0]), 4), "rms_px": round(res.rms_px, 5)})
+        try:
+            res = _joint(items, res, board, r)
+            history.append({"step": "joint", "fx": round(float(res.camera.K[0, 0]), 4),
+                            "rms_px": round(res.rms_px, 5)})
+        except (cv2.error, np.linalg.LinAlgError, ValueError) as e:  # keep the corrected round's result
+            history.append({"step": "joint", "failed": f"{type(e).__name__}: {e}"[:200]})
     shift = _shifts(items, unbiased_detections(items, res, board, r))
     res.camera.extra["circle_centres"] = {
         "method": "area centroids, lens model fitted to the projected circle boundaries (unbiased conic)",

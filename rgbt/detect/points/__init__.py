@@ -8,8 +8,10 @@ Data flow, top to bottom:
    the four-arc intensity pattern on a ring around it, then a lattice grown from a seed by predicting each
    neighbour from a local homography, and placed on the board where it fits (the covered block and the
    board edges seen in the image fix the offset of partial views).
-2. ``find_circles``: ``findCirclesGrid`` with a blob detector sized to the image, dark and bright
-   circles (thermal boards show heated circles bright).
+2. ``find_circles``: candidate ellipses (``ellipses``: contours + ``fitEllipse``, size limits from the
+   image), a lattice grown over them by local homographies and placed on the board (``lattice``;
+   ``findCirclesGrid`` is the fallback), dark and bright circles; points are sub-pixel area centroids
+   (``rgbt.intrinsics.circle_grid`` unbiases them with the lens model).
 3. ``find_charuco``: OpenCV's ``CharucoDetector``, both polarities.
 4. Labels (``labels``): a detector's ordering is only defined up to the board's symmetries; we keep the
    front-facing, most upright one, which gives the same labels in the RGB and the thermal image of one pose.
