@@ -137,7 +137,7 @@ def test_thermal_rig_targets(thermal_rig):
     assert abs(res.camera.K[0, 0] / fx - 1) <= 0.003 and abs(res.camera.K[1, 1] / rig.thermal.K[1, 1] - 1) <= 0.003
     assert res.rms_px <= 0.2 and res.camera.views_used == 16, report
     assert cc["radius_source"] == "board file" and abs(cc["radius_estimated_m"] / 0.03 - 1) < 0.01
-    assert [h["step"] for h in cc["history"]] == ["centroids", "corrected 1", "joint"]
+    assert [h["step"] for h in cc["history"]] == ["centroids", "corrected 1", "joint 1", "corrected 2", "joint 2"]
 
 
 def _truth_labels(items, views):

@@ -2,14 +2,16 @@
 
 1. ``calibrate_camera`` on the detected area centroids (biased: the centroid of an imaged circle is not
    the image of its centre).
-2. A few rounds of: correct every centroid with the current lens model and board pose
+2. Rounds (two by default) of: correct every centroid with the current lens model and board pose
    (``rgbt.intrinsics.conics``; each view's pose first refitted so that its projected circles' centroids
    meet the measured ones, from the calibration's pose and both planar-PnP poses, since a weakly
    foreshortened board has two poses that place the centres alike and only the centroid shifts tell
-   them apart), then ``calibrate_camera`` again on the corrected points (outlier views and corners are
-   rejected there, as for any board).
-3. The joint fit (``rgbt.intrinsics.conic_fit``) on the views and points step 2 kept: lens model and
-   poses such that every predicted centroid meets the measured one.
+   them apart); ``calibrate_camera`` on the corrected points (outlier views and corners are judged
+   there, as for any board, and a view rejected in one round can return in the next); then the joint
+   fit (``rgbt.intrinsics.conic_fit``) on the views and points it kept: lens model and poses such that
+   every predicted centroid meets the measured one. The correction alone depends on the model beyond
+   the outermost centres (the circles' boundaries reach further), where the points leave it free; the
+   joint fit is what pins it there.
 
 The circle radius comes from the board file (``circle_diameter_m``) or, where it has none, from the
 images (the imaged areas the detector measured against the areas the model predicts).
@@ -205,16 +207,18 @@ def _joint(items: Sequence[Any], res: CameraCalibrationResult, board: Board, r: 
 
 
 def calibrate_circle_grid(detections: Sequence[Any], board: Board, model: str = "pinhole-radtan",
-                          image_size: tuple[int, int] | None = None, *, rounds: int = 1, joint: bool = True,
+                          image_size: tuple[int, int] | None = None, *, rounds: int = 2, joint: bool = True,
                           radius_m: float | None = None, **kwargs: Any) -> CameraCalibrationResult:
     """``calibrate_camera`` with unbiased circle centres (for other board types: ``calibrate_camera`` itself).
 
     Args:
         detections, board, model, image_size, kwargs: as for ``calibrate_camera``; the detections hold the
             circles' measured area centroids (``rgbt.detect`` gives them).
-        rounds: correct-and-recalibrate rounds after the first calibration (0 with ``joint=False``: plain
-            centroids, the biased estimate).
-        joint: finish with the joint fit on the centroids (``rgbt.intrinsics.conic_fit``).
+        rounds: rounds after the first calibration, each: correct the centroids with the current model and
+            ``calibrate_camera`` on them (outlier views and corners are judged there, on corrected points,
+            so a view rejected in one round can come back in the next), then the joint fit. 0 with
+            ``joint=False``: plain centroids, the biased estimate.
+        joint: the joint fit on the centroids (``rgbt.intrinsics.conic_fit``) in each round.
         radius_m: the circles' radius; default the board file's ``circle_diameter_m`` / 2, else estimated
             from the imaged circle areas.
 
@@ -243,14 +247,11 @@ def calibrate_circle_grid(detections: Sequence[Any], board: Board, model: str = 
     for k in range(rounds):
         res = calibrate_camera(unbiased_detections(items, res, board, r), board, model, image_size, **kwargs)
         history.append({"step": f"corrected {k + 1}", "fx": round(float(res.camera.K[0, 0]), 4),
-                        "rms_px": round(res.rms_px, 5)})
-    if joint:
-        try:
-            res = _joint(items, res, board, r)
-            history.append({"step": "joint", "fx": round(float(res.camera.K[0, 0]), 4),
-                            "rms_px": round(res.rms_px, 5)})
-        except (cv2.error, np.linalg.LinAlgError, ValueError) as e:  # keep the corrected round's result
-            history.append({"step": "joint", "failed": f"{type(e).__name__}: {e}"[:200]})
+                        "rms_px": round(res.rms_px, 5), "views": int(res.camera.views_used or 0)})
+        if joint:
+            res = _joint_or_keep(items, res, board, r, history, f"joint {k + 1}")
+    if joint and rounds <= 0:
+        res = _joint_or_keep(items, res, board, r, history, "joint")
     shift = _shifts(items, unbiased_detections(items, res, board, r))
     res.camera.extra["circle_centres"] = {
         "method": "area centroids, lens model fitted to the projected circle boundaries (unbiased conic)",
@@ -261,6 +262,18 @@ def calibrate_circle_grid(detections: Sequence[Any], board: Board, model: str = 
         "history": history,
     }
     return res
+
+
+def _joint_or_keep(items: Sequence[Any], res: CameraCalibrationResult, board: Board, r: float,
+                   history: list[dict[str, Any]], step: str) -> CameraCalibrationResult:
+    """The joint fit from ``res``; where it fails, ``res`` itself (the failure noted in ``history``)."""
+    try:
+        out = _joint(items, res, board, r)
+    except (cv2.error, np.linalg.LinAlgError, ValueError) as e:
+        history.append({"step": step, "failed": f"{type(e).__name__}: {e}"[:200]})
+        return res
+    history.append({"step": step, "fx": round(float(out.camera.K[0, 0]), 4), "rms_px": round(out.rms_px, 5)})
+    return out
 
 
 def _shifts(items: Sequence[Any], corrected: Sequence[Any]) -> np.ndarray:
