@@ -155,7 +155,9 @@ def _merge(arr: np.ndarray) -> Ellipses:
         dup = -1
         for j, k in enumerate(keep):
             ck = arr[k]
-            if (math.hypot(cx - ck[0], cy - ck[1]) < 0.3 * min(b, ck[3])
+            # two circles of a grid are at least a diameter apart; the same circle seen by two
+            # binarisations is within a fraction of its mean radius
+            if (math.hypot(cx - ck[0], cy - ck[1]) < 0.35 * math.sqrt(min(a * b, ck[2] * ck[3]))
                     and 0.7 < math.sqrt(a * b / (ck[2] * ck[3])) < 1.43):
                 dup = j
                 break

@@ -69,9 +69,9 @@ class _Grower:
         X = self.pts[[i for _, i in near]]
         if np.linalg.matrix_rank(L - L.mean(0)) < 2:
             return None
-        if len(near) >= 6:
+        if _spans_a_quad(L):  # perspective: a homography (strong foreshortening shrinks steps fast)
             H, _ = cv2.findHomography(L, X, 0)
-        else:  # too few for a homography that does not wobble: the best affine map
+        else:  # points on a line and one more: only an affine map is fixed
             A, *_ = np.linalg.lstsq(np.column_stack([L, np.ones(len(L))]), X, rcond=None)
             H = np.vstack([A.T, [0.0, 0.0, 1.0]])
         if H is None or not np.all(np.isfinite(H)):
@@ -81,27 +81,44 @@ class _Grower:
         spacing = min(float(np.linalg.norm(y[1] - y[0])), float(np.linalg.norm(y[2] - y[0])))
         return y[0], spacing, float(np.mean(self.size[[i for _, i in near[:4]]]))
 
+    def _support(self, p: tuple[int, int]) -> int:
+        """Lattice points within one step (diagonals too) of ``p``."""
+        return sum((p[0] + a, p[1] + b) in self.pos for a in (-1, 0, 1) for b in (-1, 0, 1))
+
     def grow(self) -> None:
-        tried: set[tuple[int, int]] = set()
-        changed = True
-        while changed and len(self.pos) < self.cap:
-            changed = False
-            steps = ((1, 0), (-1, 0), (0, 1), (0, -1))
-            frontier = sorted({(q[0] + d0, q[1] + d1) for q in self.pos for d0, d1 in steps} - set(self.pos) - tried)
-            for p in frontier:
+        """Fill the lattice outwards, the best-supported empty position first; a position is tried again
+        once more points surround it (an early prediction from few points may have missed)."""
+        tried: dict[tuple[int, int], int] = {}
+        steps = ((1, 0), (-1, 0), (0, 1), (0, -1))
+        while len(self.pos) < self.cap:
+            frontier = {(q[0] + d0, q[1] + d1) for q in self.pos for d0, d1 in steps} - set(self.pos)
+            ranked = sorted(((self._support(p), p) for p in frontier if tried.get(p, -1) < self._support(p)),
+                            reverse=True)
+            added = False
+            for n, p in ranked:
+                tried[p] = n
                 pred = self._predict(p)
                 if pred is None:
                     continue
-                tried.add(p)
                 uv, spacing, size = pred
                 d = np.linalg.norm(self.pts - uv, axis=1)
                 d[self.used] = np.inf
                 j = int(np.argmin(d))
                 if d[j] < 0.3 * spacing and 0.6 < self.size[j] / size < 1.6:
                     self.add(p, j)
-                    changed = True
-                    if len(self.pos) >= self.cap:
-                        break
+                    added = True
+                    break  # supports changed: rank again
+            if not added:
+                return
+
+
+def _spans_a_quad(L: np.ndarray) -> bool:
+    """Whether lattice points (K, 2) fix a homography: two columns and two rows of two or more points each."""
+    for axis in (0, 1):
+        _vals, counts = np.unique(L[:, axis], return_counts=True)
+        if (counts >= 2).sum() < 2:
+            return False
+    return True
 
 
 def _seeds(pts: np.ndarray, size: np.ndarray, a: int) -> list[tuple[int, int, int, int]]:
