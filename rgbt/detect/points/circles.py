@@ -147,9 +147,10 @@ def find_circles(gray: np.ndarray, board: Board, *, polarity: str = "auto") -> P
     if pols is None:
         raise DetectionError(f"polarity must be 'auto', 'dark' or 'bright', got {polarity!r}")
     need = n_r * n_c
-    cands = {pol: find_ellipses(gray, pol == "dark", need) for pol in pols}
+    cands: dict[str, Ellipses] = {}
     matches: dict[str, GridMatch | None] = {}
-    for pol in pols:
+    for pol in pols:  # the second polarity's candidates only where the first found no grid
+        cands[pol] = find_ellipses(gray, pol == "dark", need)
         m, idx = _by_lattice(gray, board, cands[pol])
         matches[pol] = m
         if m is not None and idx is not None:
