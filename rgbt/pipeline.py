@@ -29,9 +29,10 @@ from rgbt import __version__
 from rgbt.board import Board, load_board
 from rgbt.calibration import CameraModel, RigCalibration
 from rgbt.detect import Detections, detect, detect_files
+from rgbt.detect.points.labels import consistent_labels
 from rgbt.errors import CalibrationError, IntrinsicsError, PairingError, RigError
 from rgbt.intrinsics import CameraCalibrationResult, load_camera
-from rgbt.intrinsics.circle_grid import calibrate_circle_grid
+from rgbt.intrinsics.circle_grid import calibrate_circle_grid, unbiased_detections
 from rgbt.intrinsics.quality import Verdict
 from rgbt.intrinsics.verdict import rig_verdict
 from rgbt.pairing import ImagePair, PairingResult, pair_images
@@ -193,6 +194,14 @@ def _camera(dets: dict[Path, _Det], board: Board, model: str, given: CameraModel
     res = calibrate_circle_grid([d for d in dets.values() if _ok(d)], board, model=model, name=f"{label} camera",
                                 include_centres=include_centres)  # = calibrate_camera for boards other than circles
     return res.camera, res
+
+
+def _unbias(dets: dict[Path, _Det], res: CameraCalibrationResult | None, board: Board) -> None:
+    """Replace each circle's measured centroid by the image of its centre under the camera's fitted model."""
+    if res is None:  # a given camera: no poses to correct with; the centroids stay
+        return
+    ok = [p for p, d in dets.items() if _ok(d)]
+    dets.update(zip(ok, unbiased_detections([dets[p] for p in ok], res, board), strict=True))
 
 
 def _rejected_keys(res: CameraCalibrationResult | None) -> dict[str, set[int]]:
@@ -371,10 +380,18 @@ def prepare_calibration(options: PrepOptions | None = None, *, log: _Say | None 
         say.warn(f"skipped unreadable image: {e}")
     size_r = _check_sizes(dets_r, "RGB")
     size_t = _check_sizes(dets_t, "thermal")
+    if board.type == "circles":  # one labelling for both cameras' views (a symmetric grid's 180° ambiguity)
+        both = consistent_labels([*dets_r.values(), *dets_t.values()], board)
+        n = len(dets_r)
+        dets_r = dict(zip(dets_r, both[:n], strict=True))
+        dets_t = dict(zip(dets_t, both[n:], strict=True))
 
     ic = opts.include_centres
     rgb, res_r = _camera(dets_r, board, opts.model_rgb, given_rgb, opts.rgb_camera, "RGB", size_r, ic)
     thermal, res_t = _camera(dets_t, board, opts.model_thermal, given_th, opts.thermal_camera, "thermal", size_t, ic)
+    if board.type == "circles":  # the rig's correspondences from unbiased circle centres too
+        _unbias(dets_r, res_r, board)
+        _unbias(dets_t, res_t, board)
     for res in (res_r, res_t):
         if res is not None:
             say.log(res.summary())

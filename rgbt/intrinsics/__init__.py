@@ -28,6 +28,7 @@ top-left pixel = (0, 0)).
 
 from rgbt.errors import CalibrationQualityError, IntrinsicsError, TooFewViewsError
 from rgbt.intrinsics.api import calibrate_camera
+from rgbt.intrinsics.circle_grid import calibrate_circle_grid, unbiased_detections
 from rgbt.intrinsics.coverage import image_coverage
 from rgbt.intrinsics.files import load_camera, save_camera
 from rgbt.intrinsics.fit import MODELS
@@ -47,6 +48,8 @@ __all__ = [
     "Coverage",
     "CameraCalibrationResult",
     "calibrate_camera",
+    "calibrate_circle_grid",
+    "unbiased_detections",
     "image_coverage",
     "parameter_std_from_jacobian",
     "format_report",

@@ -24,6 +24,10 @@ from rgbt.detect.points.charuco import find_charuco
 from rgbt.detect.points.chessboard import find_chessboard
 from rgbt.detect.points.circles import find_circles
 from rgbt.detect.points.find import detect_pattern, find_pattern
+from rgbt.detect.points.labels import consistent_labels
 from rgbt.detect.points.result import PatternResult
 
-__all__ = ["PatternResult", "detect_pattern", "find_charuco", "find_chessboard", "find_circles", "find_pattern"]
+__all__ = [
+    "PatternResult", "consistent_labels", "detect_pattern", "find_charuco", "find_chessboard", "find_circles",
+    "find_pattern",
+]
