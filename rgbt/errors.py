@@ -132,3 +132,15 @@ class ImageBudgetError(ImageReadError):
 
     Refused from the header, before a pixel is decoded; the message names the file, its size and the limit.
     """
+
+
+# ---- errors added by the geometry work (keep this block separate) ----
+__all__ += ["XmpError", "GeometryError"]
+
+
+class XmpError(RgbtError, ValueError):
+    """An image's XMP packet is refused (a DOCTYPE/ENTITY declaration, over 1 MB) or is not XML. Names the file."""
+
+
+class GeometryError(RgbtError, ValueError):
+    """A per-sample plane or depth image that cannot be used (bad normal, depth image of the wrong size)."""

@@ -26,138 +26,23 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from kornia.geometry.calibration import distort_points as kornia_distort_points
-from kornia.geometry.camera import distort_points_kannala_brandt
 from kornia.geometry.linalg import transform_points
 
-from rgbt.calibration import CameraModel, RigCalibration, load_calibration
-from rgbt.errors import CalibrationError, WarpInputError
+from rgbt.calibration import CameraModel, RigCalibration, homography_from_extrinsics, load_calibration
+from rgbt.depth import points_from_rgb_depth, points_from_thermal_depth, sample_depth
+from rgbt.errors import CalibrationError, GeometryError, WarpInputError
+from rgbt.io.depth import depth_tensor as _depth_tensor
+from rgbt.pixels import distort_pixels, input_scale, pixels_to_grid
+from rgbt.pixels import grid_from_map as _grid_from_map
+from rgbt.pixels import per_item as _per_item
+from rgbt.pixels import radial_limit as _radial_limit
+from rgbt.planes import Plane, as_plane
 
-__all__ = ["RGBTWarp", "distort_pixels", "pixels_to_grid", "input_scale"]
+__all__ = ["RGBTWarp", "Plane", "distort_pixels", "pixels_to_grid", "input_scale"]
 
-_KORNIA_DIST_LENGTHS = (4, 5, 8, 12, 14)
 _CAMERAS = ("rgb", "thermal")
-
-
-# ---------------------------------------------------------------------------------------------- pure functions
-def distort_pixels(points: torch.Tensor, camera: CameraModel) -> torch.Tensor:
-    """Undistorted pixels -> distorted pixels of ``camera`` (same camera matrix), like ``CameraModel.distort_points``.
-
-    Args:
-        points: ``(*, N, 2)`` undistorted pixel coordinates (OpenCV convention).
-        camera: the camera; ``pinhole-*`` models go through kornia's Brown-Conrady ``distort_points``
-            (OpenCV's coefficient order k1, k2, p1, p2, k3, k4, k5, k6, ...), ``fisheye`` through kornia's
-            Kannala-Brandt model (OpenCV's ``cv2.fisheye``: theta_d = theta (1 + k1 theta^2 + ... + k4 theta^8)).
-
-    Returns:
-        ``(*, N, 2)`` distorted pixels, same dtype and device as ``points``.
-
-    Raises:
-        CalibrationError: the camera has more than 14 distortion coefficients.
-    """
-    if points.shape[-1] != 2:
-        raise ValueError(f"points must have shape (*, N, 2), got {tuple(points.shape)}")
-    K = torch.as_tensor(camera.K, dtype=points.dtype, device=points.device)
-    d = np.asarray(camera.dist_coeffs, dtype=np.float64)
-    if camera.model == "fisheye":
-        xy = (points - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]])
-        params = torch.as_tensor([camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2], *d[:4]],
-                                 dtype=points.dtype, device=points.device)
-        return distort_points_kannala_brandt(xy, params)
-    n = next((k for k in _KORNIA_DIST_LENGTHS if k >= d.size), None)
-    if n is None:
-        raise CalibrationError(f"{camera.model}: {d.size} distortion coefficients; at most 14 are supported")
-    dist = torch.as_tensor(np.pad(d, (0, n - d.size)), dtype=points.dtype, device=points.device)
-    return kornia_distort_points(points, K, dist)
-
-
-def pixels_to_grid(uv: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """Pixel coordinates (OpenCV convention) -> ``grid_sample`` coordinates for ``align_corners=True``.
-
-    Args:
-        uv: ``(*, 2)`` pixels (u, v) in an image of ``size = (width, height)``.
-
-    Returns:
-        ``(*, 2)`` in [-1, 1] where pixel centres 0 and ``width - 1`` map to -1 and +1.
-    """
-    w, h = size
-    scale = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=uv.dtype, device=uv.device)
-    return uv * scale - 1.0
-
-
-def _integer_reduction(input_size: tuple[int, int], full_size: tuple[int, int]) -> int | None:
-    """The integer ``s >= 1`` with ``input = ceil(full / s)`` or ``floor(full / s)`` on both axes, else None."""
-    (w, h), (W, H) = input_size, full_size
-    if not (1 <= w <= W and 1 <= h <= H):
-        return None
-    for s in range(max(1, W // (w + 1)), W // max(w - 1, 1) + 2):
-        if w in (W // s, -(-W // s)) and h in (H // s, -(-H // s)):
-            return s
-    return None
-
-
-def input_scale(input_size: tuple[int, int], full_size: tuple[int, int],
-                scale: float | tuple[float, float] | None = None, *,
-                reduced_only: bool = False) -> tuple[float, float]:
-    """Scale (sx, sy) of an input image relative to the calibrated full-resolution image.
-
-    ``scale`` given explicitly wins. Otherwise a size equal to ``ceil(full / s)`` for an integer ``s``
-    (what JPEG DCT scaling produces) gives exactly ``1 / s``, and any other size its plain ratio.
-
-    ``reduced_only=True`` (the thermal camera's inputs, whose pixels are measurements, not a photo to
-    resample) accepts only the calibrated size or an exact integer reduction of it: ``ceil`` or ``floor`` of
-    ``full / s`` on both axes for ``s = 2, 3, 4, ...``; the scale is then the same as without the flag. An
-    enlarged or arbitrarily resampled image (a 30000x24000 file for a 640x512 calibration) is refused.
-
-    Raises:
-        WarpInputError: the aspect ratio differs from the calibrated image's (a rotated or cropped input), or
-            with ``reduced_only`` the size is not the calibrated one nor an exact reduction of it.
-    """
-    w, h = input_size
-    W, H = full_size
-    if scale is not None:
-        sx, sy = (scale, scale) if isinstance(scale, (int, float)) else scale
-        return float(sx), float(sy)
-    if (w, h) == (W, H):
-        return 1.0, 1.0
-    s = round(W / w) if w > 0 else 0
-    if s >= 1 and math.ceil(W / s) == w and math.ceil(H / s) == h:
-        return 1.0 / s, 1.0 / s
-    sx, sy = w / W, h / H
-    if abs(sx / sy - 1.0) > 0.01:
-        raise WarpInputError(f"input image is {w}x{h} but the calibration is for {W}x{H}: the aspect ratio "
-                         "differs (rotated, cropped or the wrong camera?)")
-    if reduced_only and _integer_reduction((w, h), (W, H)) is None:
-        examples = ", ".join(f"1/{k}: {-(-W // k)}x{-(-H // k)}" for k in (2, 4, 8))
-        raise WarpInputError(f"input image is {w}x{h} but the calibration is for {W}x{H}: neither that size nor "
-                             f"an exact reduction of it ({examples}, ...); an enlarged or resampled image cannot "
-                             "be registered")
-    return sx, sy
-
-
-def _radial_limit(camera: CameraModel, r_needed: float) -> float:
-    """Largest undistorted normalized radius up to which the lens model is one-to-one (radially).
-
-    Beyond the first turning point of r -> r_distorted the polynomial folds back and maps far-away
-    rays into the image; those output pixels are not seen by the camera.
-    """
-    d = np.asarray(camera.dist_coeffs, dtype=np.float64)
-    r_top = max(r_needed * 1.05, 1e-3)
-    if camera.model == "fisheye":
-        theta = np.linspace(0.0, min(math.atan(r_top), math.pi / 2 - 1e-9), 20001)
-        t2 = theta * theta
-        g = theta * (1 + d[0] * t2 + d[1] * t2**2 + d[2] * t2**3 + d[3] * t2**4)
-        bad = np.nonzero(np.diff(g) <= 0)[0]
-        return math.tan(theta[bad[0]]) if bad.size else math.inf
-    k = np.zeros(8)
-    k[: min(8, d.size)] = d[:8]
-    r = np.linspace(0.0, r_top, 20001)
-    r2 = r * r
-    num = 1 + k[0] * r2 + k[1] * r2**2 + k[4] * r2**3
-    den = 1 + k[5] * r2 + k[6] * r2**2 + k[7] * r2**3
-    g = r * num / np.where(den > 0, den, np.nan)
-    bad = np.nonzero(~(np.diff(g) > 0) | ~(den[1:] > 0))[0]
-    return float(r[bad[0]]) if bad.size else math.inf
+_MAX_CACHED_PLANES = 4
+PlaneLike = Plane | tuple[Any, float]
 
 
 # ---------------------------------------------------------------------------------------------- the module
@@ -168,17 +53,27 @@ class RGBTWarp(torch.nn.Module):
         calibration: a ``RigCalibration`` or the path of a calibration JSON file.
         distance_m: distance of the scene plane for the RGB→thermal homography
             (``calibration.homography_for(distance_m)``); None takes the file's default homography.
+        plane: a default scene plane (``rgbt.planes.Plane`` or ``(normal, distance_m)``, RGB frame) instead of
+            ``distance_m``'s fronto-parallel one; ``forward(..., plane=)`` sets one per call (needs extrinsics).
+        depth: a default depth image (file, ``(Hd, Wd)`` array or tensor: uint16 millimetres or float metres,
+            0 = none; ``rgbt.io.depth``) registered to ``depth_camera`` (``"rgb"`` or ``"thermal"``) at any scale
+            of that camera's image; ``forward(..., depth=)`` sets one per call. Output pixels without depth, or
+            whose point the other camera does not see (depth disagreeing by more than ``depth_tolerance``,
+            relative), are not valid. See :mod:`rgbt.depth`. ``depth_scale``: metres per integer count.
 
     The output has the thermal calibration's size and camera matrix; channels are the RGB input's
     channels followed by the thermal input's. Outputs are differentiable with respect to both inputs
-    (the geometry is fixed). Works on any device, float32 and float64.
+    (the geometry is fixed). Works on any device, float32 and float64. Per-sample geometry (a plane or a
+    depth image) rebuilds only the RGB grid; the thermal grid, output rays and lens limits stay cached.
 
     Example:
         >>> warp = RGBTWarp("calibration.json", distance_m=30.0)  # doctest: +SKIP
         >>> rgbt, valid = warp(rgb, thermal, return_valid=True)  # (B,4,512,640), (B,1,512,640)  # doctest: +SKIP
     """
 
-    def __init__(self, calibration: str | Path | RigCalibration, distance_m: float | None = None) -> None:
+    def __init__(self, calibration: str | Path | RigCalibration, distance_m: float | None = None, *,
+                 plane: PlaneLike | None = None, depth: Any = None, depth_camera: str = "rgb",
+                 depth_scale: float | None = None, depth_tolerance: float = 0.03) -> None:
         super().__init__()
         self.calibration = load_calibration(calibration)
         self.distance_m = distance_m
@@ -188,6 +83,20 @@ class RGBTWarp(torch.nn.Module):
         self._H_inv = H_inv / H_inv[2, 2] if abs(H_inv[2, 2]) > 1e-12 else H_inv
         self._base: dict[str, tuple[torch.Tensor, torch.Tensor]] | None = None
         self._grids: dict[tuple[Any, ...], tuple[torch.Tensor, torch.Tensor]] = {}
+        if depth_camera not in _CAMERAS:
+            raise ValueError(f"depth_camera must be 'rgb' or 'thermal', got {depth_camera!r}")
+        self.depth_camera = depth_camera
+        self.depth_scale = depth_scale
+        self.depth_tolerance = float(depth_tolerance)
+        self.plane = as_plane(plane) if plane is not None else None
+        self.depth = _depth_tensor(depth, depth_scale) if depth is not None else None
+        self._per_sample_cache()
+
+    def _per_sample_cache(self) -> None:
+        self._plane_maps: dict[tuple[float, ...], tuple[torch.Tensor, torch.Tensor]] = {}
+        self._rays: dict[tuple[Any, ...], torch.Tensor] = {}
+        self._limits: dict[int, float] = {}
+        self._density: float | None = None
 
     # --- what the output is -----------------------------------------------------------------------------
     @property
@@ -271,18 +180,141 @@ class RGBTWarp(torch.nn.Module):
         key = (camera, input_size, scale, str(device), dtype)
         hit = self._grids.get(key)
         if hit is None:
-            pts, ok = self._base_maps()[camera]
-            sx, sy = scale
-            s = torch.tensor([sx, sy], dtype=torch.float64)
-            uv_in = (pts + 0.5) * s - 0.5
-            w, h = input_size
-            eps = 1e-6
-            inside = ((uv_in[..., 0] >= -eps) & (uv_in[..., 0] <= w - 1 + eps)
-                      & (uv_in[..., 1] >= -eps) & (uv_in[..., 1] <= h - 1 + eps))
-            grid = pixels_to_grid(uv_in, (w, h))
-            hit = (grid[None].to(device=device, dtype=dtype), (ok & inside).to(device))
+            hit = _grid_from_map(*self._base_maps()[camera], input_size, scale, device, dtype)
             self._grids[key] = hit
         return hit
+
+    # --- per-sample geometry: a plane, or a depth image ------------------------------------------------------
+    def _extrinsics(self, what: str) -> tuple[torch.Tensor, torch.Tensor]:
+        ext = self.calibration.extrinsics
+        if ext is None:
+            raise CalibrationError(f"{self.calibration.source or 'the calibration'} has no extrinsics (R, t): "
+                                   f"{what} needs them (only one stored homography)")
+        return torch.as_tensor(ext.R, dtype=torch.float64), torch.as_tensor(ext.t_m, dtype=torch.float64)
+
+    def homography_for_plane(self, plane: PlaneLike) -> np.ndarray:
+        """``H(n, d) = K_t (R + t nᵀ / d) K_rgb⁻¹`` (``rgbt.calibration.homography_from_extrinsics``), (3, 3)."""
+        p = as_plane(plane)
+        R, t = self._extrinsics("a per-sample plane")
+        return homography_from_extrinsics(self.calibration.rgb.K, self.calibration.thermal.K, R.numpy(), t.numpy(),
+                                          p.distance_m, normal=np.asarray(p.normal))
+
+    def _out_rays(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Output pixels (N, 3) homogeneous and their thermal rays ``K_t⁻¹ (u, v, 1)`` (N, 3), float64."""
+        hit = self._rays.get(("out",))
+        if hit is None:
+            w, h = self.output_size
+            vv, uu = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64),
+                                    indexing="ij")
+            q = torch.stack([uu.reshape(-1), vv.reshape(-1), torch.ones(w * h, dtype=torch.float64)], dim=1)
+            K_inv = torch.linalg.inv(torch.as_tensor(self.calibration.thermal.K, dtype=torch.float64))
+            hit = torch.stack([q, q @ K_inv.T])
+            self._rays[("out",)] = hit
+        return hit[0], hit[1]
+
+    def _finish_rgb(self, undist: torch.Tensor, ok: torch.Tensor, dtype: torch.dtype
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Undistorted RGB pixels (N, 2) -> distorted ones (Ht, Wt, 2) and where they are seen (Ht, Wt)."""
+        cam = self.calibration.rgb
+        K = torch.as_tensor(cam.K, dtype=torch.float64)
+        r = torch.linalg.norm((undist - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)
+        fin = ok & torch.isfinite(r)
+        r_needed = float(r[fin].max()) if fin.any() else 1.0
+        bucket = math.ceil(math.log2(max(r_needed, 1e-3) * 8))
+        if bucket not in self._limits:
+            self._limits[bucket] = _radial_limit(cam, 2.0 ** bucket / 8)
+        ok = fin & (r < self._limits[bucket])
+        pts = distort_pixels(torch.where(ok[:, None], undist, K[:2, 2]).to(dtype), cam)
+        ok = ok & torch.isfinite(pts).all(dim=-1)
+        w, h = self.output_size
+        return pts.reshape(h, w, 2), ok.reshape(h, w)
+
+    def _plane_map(self, plane: Plane) -> tuple[torch.Tensor, torch.Tensor]:
+        """The RGB map of a plane (float32: its cost is paid per sample), cached for a few planes."""
+        key = plane.key()
+        hit = self._plane_maps.pop(key, None)
+        if hit is None:
+            R, t = self._extrinsics("a per-sample plane")
+            q, rays = self._out_rays()
+            H_inv = torch.as_tensor(np.linalg.inv(self.homography_for_plane(plane)), dtype=torch.float64)
+            hom = q @ H_inv.T
+            undist = hom[:, :2] / hom[:, 2:]
+            n = torch.as_tensor(plane.normal, dtype=torch.float64)
+            if math.isfinite(plane.distance_m):  # both cameras must meet the plane in front of them
+                n_t = R @ n
+                lam = (plane.distance_m + n_t @ t) / (rays @ n_t)
+                front = (lam > 0) & (lam * (rays @ R[:, 2]) - t @ R[:, 2] > 0)
+            else:
+                front = rays @ R[:, 2] > 0
+            hit = self._finish_rgb(undist, front, torch.float32)
+            while len(self._plane_maps) >= _MAX_CACHED_PLANES:
+                self._plane_maps.pop(next(iter(self._plane_maps)))
+        self._plane_maps[key] = hit
+        return hit
+
+    def _depth_rays(self, size: tuple[int, int], scale: tuple[float, float]) -> torch.Tensor:
+        """RGB rays (x, y, 1) through every pixel of a depth image of ``size`` at ``scale``, (Hd, Wd, 3)."""
+        key = ("depth", size, scale)
+        if key not in self._rays:
+            w, h = size
+            uu, vv = np.meshgrid((np.arange(w) + 0.5) / scale[0] - 0.5, (np.arange(h) + 0.5) / scale[1] - 0.5)
+            xy = self.calibration.rgb.undistort_points(np.stack([uu.ravel(), vv.ravel()], 1), to_normalized=True)
+            self._rays[key] = torch.from_numpy(np.concatenate([xy, np.ones((xy.shape[0], 1))], 1).reshape(h, w, 3))
+        return self._rays[key]
+
+    def _depth_map(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The RGB map of a depth image (metres, registered to ``depth_camera``), float64."""
+        if depth.ndim != 2:
+            raise GeometryError(f"a depth image must have shape (H, W), got {tuple(depth.shape)}")
+        R, t = self._extrinsics("per-pixel depth")
+        cam = self.camera(self.depth_camera)
+        size = (depth.shape[1], depth.shape[0])
+        try:
+            sc = input_scale(size, cam.image_size)
+        except WarpInputError as e:
+            raise GeometryError(f"depth image: {e}") from None
+        s = torch.tensor(sc, dtype=torch.float64)
+        K_rgb = torch.as_tensor(self.calibration.rgb.K, dtype=torch.float64)
+        _, rays_t = self._out_rays()
+        if self.depth_camera == "rgb":
+            def to_depth_px(X: torch.Tensor) -> torch.Tensor:
+                uv = (X / X[:, 2:].clamp(min=1e-9)) @ K_rgb.T
+                return (distort_pixels(uv[:, :2], self.calibration.rgb) + 0.5) * s - 0.5
+
+            K_t = torch.as_tensor(self.calibration.thermal.K, dtype=torch.float64)
+            X, ok = points_from_rgb_depth(depth, self._depth_rays(size, sc), rays_t, K_t, R, t, self.output_size,
+                                          to_depth_px, tolerance=self.depth_tolerance)
+        else:
+            pts, lens_ok = self._base_maps()["thermal"]
+            z, has = sample_depth(depth, ((pts.reshape(-1, 2) + 0.5) * s - 0.5), self.depth_tolerance)
+            if self._density is None:
+                self._density = self.source_density("rgb")
+            X, ok = points_from_thermal_depth(z, has & lens_ok.reshape(-1), rays_t, K_rgb, R, t,
+                                              self.calibration.rgb.image_size, self._density,
+                                              tolerance=self.depth_tolerance)
+        undist = (X / X[:, 2:].clamp(min=1e-9)) @ K_rgb.T
+        return self._finish_rgb(undist[:, :2], ok, torch.float64)
+
+    def _rgb_maps(self, plane: Any, depth: Any, n: int) -> list[tuple[torch.Tensor, torch.Tensor]] | None:
+        """Per-sample RGB maps (one, or one per batch element), or None for the fixed geometry."""
+        plane = plane if plane is not None else self.plane
+        if depth is not None:
+            return [self._depth_map(_depth_tensor(d, self.depth_scale)) for d in _per_item(depth, n, "depth")]
+        if self.depth is not None and plane is None:
+            return [self._depth_map(self.depth)]
+        if plane is None:
+            return None
+        return [self._plane_map(as_plane(p)) for p in _per_item(plane, n, "plane")]
+
+    def rgb_sample_points(self, *, plane: PlaneLike | None = None, depth: Any = None
+                          ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Full-resolution distorted RGB pixel each output pixel samples (Ht, Wt, 2) and where it is seen
+        (Ht, Wt) bool, for a plane or a depth image (default: this warp's own geometry)."""
+        maps = self._rgb_maps(plane, depth, 1)
+        if maps is None:
+            pts, ok = self._base_maps()["rgb"]
+            return pts.clone(), ok.clone()
+        return maps[0][0].clone(), maps[0][1].clone()
 
     # --- applying it ---------------------------------------------------------------------------------------
     def _scale(self, camera: str, size: tuple[int, int], scale: float | tuple[float, float] | None, *,
@@ -293,8 +325,8 @@ class RGBTWarp(torch.nn.Module):
                            reduced_only=images and camera == "thermal")
 
     def forward(self, rgb: torch.Tensor, thermal: torch.Tensor, *, rgb_scale: float | tuple[float, float] | None = None,
-                thermal_scale: float | tuple[float, float] | None = None,
-                return_valid: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+                thermal_scale: float | tuple[float, float] | None = None, return_valid: bool = False,
+                plane: Any = None, depth: Any = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """Warp a batch.
 
         Args:
@@ -304,6 +336,10 @@ class RGBTWarp(torch.nn.Module):
             rgb_scale / thermal_scale: the input's scale relative to the calibrated image (e.g. 0.25 for
                 a 1/4 JPEG decode); by default inferred from the input size (see ``input_scale``).
             return_valid: also return the ``(B, 1, Ht, Wt)`` bool mask of output pixels both cameras see.
+            plane: this call's scene plane (a ``Plane``, ``(normal, distance_m)``, or one per batch element)
+                instead of the warp's: the RGB grid of ``H(n, d)`` is built for it (the thermal grid is cached).
+            depth: this call's depth image (``(Hd, Wd)`` metres / uint16 millimetres / a file, or one per batch
+                element), registered to ``depth_camera``; pixels without depth or occluded are not valid.
 
         Returns:
             ``(B, C_rgb + C_thermal, Ht, Wt)`` in the thermal camera's undistorted frame (zeros where an
@@ -322,10 +358,17 @@ class RGBTWarp(torch.nn.Module):
         if rgb.dtype != thermal.dtype or rgb.device != thermal.device:
             raise ValueError(f"rgb ({rgb.dtype}, {rgb.device}) and thermal ({thermal.dtype}, {thermal.device}) "
                              "must share dtype and device")
+        maps = self._rgb_maps(plane, depth, rgb.shape[0])
         out, valid = [], None
         for name, x, scale in (("rgb", rgb, rgb_scale), ("thermal", thermal, thermal_scale)):
             size = (x.shape[-1], x.shape[-2])
-            grid, ok = self._grid(name, size, self._scale(name, size, scale), x.device, x.dtype)
+            sc = self._scale(name, size, scale)
+            if name == "rgb" and maps is not None:
+                hits = [_grid_from_map(*m, size, sc, x.device, x.dtype) for m in maps]
+                grid, ok = torch.cat([g for g, _ in hits]), torch.stack([o for _, o in hits])
+            else:
+                grid, ok = self._grid(name, size, sc, x.device, x.dtype)
+                ok = ok[None]
             out.append(F.grid_sample(x, grid.expand(x.shape[0], -1, -1, -1), mode="bilinear",
                                      padding_mode="zeros", align_corners=True))
             valid = ok if valid is None else valid & ok
@@ -333,25 +376,31 @@ class RGBTWarp(torch.nn.Module):
         if not return_valid:
             return image
         assert valid is not None
-        return image, valid[None, None].expand(image.shape[0], 1, -1, -1)
+        return image, valid[:, None].expand(image.shape[0], 1, -1, -1)
 
     def valid_mask(self, rgb_size: tuple[int, int] | None = None, thermal_size: tuple[int, int] | None = None, *,
                    rgb_scale: float | tuple[float, float] | None = None,
                    thermal_scale: float | tuple[float, float] | None = None,
-                   device: torch.device | str | None = None) -> torch.Tensor:
+                   device: torch.device | str | None = None, plane: Any = None, depth: Any = None) -> torch.Tensor:
         """Output pixels both cameras see, ``(1, 1, Ht, Wt)`` bool, for inputs of the given (w, h) sizes
-        (default: the calibrated full sizes)."""
+        (default: the calibrated full sizes) and one plane or depth image (default: the warp's geometry)."""
         dev = torch.device(device) if device is not None else torch.device("cpu")
+        maps = self._rgb_maps(plane, depth, 1)
         valid = None
         for name, size, scale in (("rgb", rgb_size, rgb_scale), ("thermal", thermal_size, thermal_scale)):
             size = tuple(size) if size is not None else self.camera(name).image_size
-            ok = self._grid(name, size, self._scale(name, size, scale), dev, torch.float64)[1]
+            sc = self._scale(name, size, scale)
+            if name == "rgb" and maps is not None:
+                ok = _grid_from_map(*maps[0], size, sc, dev, torch.float64)[1]
+            else:
+                ok = self._grid(name, size, sc, dev, torch.float64)[1]
             valid = ok if valid is None else valid & ok
         assert valid is not None
         return valid[None, None]
 
     def warp_labels(self, labels: torch.Tensor | np.ndarray, camera: str = "thermal", *,
-                    scale: float | tuple[float, float] | None = None, fill: int = 255) -> torch.Tensor:
+                    scale: float | tuple[float, float] | None = None, fill: int = 255, plane: Any = None,
+                    depth: Any = None) -> torch.Tensor:
         """Nearest-neighbour warp of an integer label image drawn in ``camera``'s (distorted) image.
 
         Args:
@@ -359,6 +408,7 @@ class RGBTWarp(torch.nn.Module):
             camera: the frame the labels were drawn in: ``"thermal"`` or ``"rgb"``.
             scale: the label image's scale relative to the calibrated image (inferred from its size).
             fill: value for output pixels the camera does not see.
+            plane, depth: the sample's geometry for labels drawn in the RGB frame (as in ``forward``).
 
         Returns:
             ``(H_t, W_t)`` or ``(B, H_t, W_t)`` int64 in the output frame. Labels are gathered, never
@@ -372,12 +422,18 @@ class RGBTWarp(torch.nn.Module):
         self.camera(camera)
         h, w = t.shape[-2:]
         sc = self._scale(camera, (w, h), scale, images=False)
-        grid, _ = self._grid(camera, (w, h), sc, torch.device("cpu"), torch.float64)
+        maps = self._rgb_maps(plane, depth, 1) if camera == "rgb" else None
+        if maps is None:
+            grid, _ = self._grid(camera, (w, h), sc, torch.device("cpu"), torch.float64)
+            lens_ok = self._base_maps()[camera][1]
+        else:
+            grid, _ = _grid_from_map(*maps[0], (w, h), sc, torch.device("cpu"), torch.float64)
+            lens_ok = maps[0][1]
         uv = (grid[0] + 1.0) * torch.tensor([(w - 1) / 2, (h - 1) / 2], dtype=torch.float64)
         # OpenCV convention: pixel i covers [i - 0.5, i + 0.5)
         ix = torch.floor(uv[..., 0] + 0.5)
         iy = torch.floor(uv[..., 1] + 0.5)
-        seen = (ix >= 0) & (ix <= w - 1) & (iy >= 0) & (iy <= h - 1) & self._base_maps()[camera][1]
+        seen = (ix >= 0) & (ix <= w - 1) & (iy >= 0) & (iy <= h - 1) & lens_ok
         flat = (iy.clamp(0, h - 1) * w + ix.clamp(0, w - 1)).to(torch.int64).to(t.device)
         seen = seen.to(t.device)
         src = t.reshape(*t.shape[:-2], -1).to(torch.int64)
@@ -389,6 +445,7 @@ class RGBTWarp(torch.nn.Module):
         state = self.__dict__.copy()
         state["_base"] = None
         state["_grids"] = {}
+        state.update(_plane_maps={}, _rays={}, _limits={}, _density=None)
         return state
 
     def extra_repr(self) -> str:
