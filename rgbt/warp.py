@@ -199,24 +199,23 @@ class RGBTWarp(torch.nn.Module):
         return homography_from_extrinsics(self.calibration.rgb.K, self.calibration.thermal.K, R.numpy(), t.numpy(),
                                           p.distance_m, normal=np.asarray(p.normal))
 
-    def _out_rays(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Output pixels (N, 3) homogeneous and their thermal rays ``K_t⁻¹ (u, v, 1)`` (N, 3), float64."""
-        hit = self._rays.get(("out",))
+    def _out_rays(self, dtype: torch.dtype = torch.float64) -> tuple[torch.Tensor, torch.Tensor]:
+        """Output pixels (N, 3) homogeneous and their thermal rays ``K_t⁻¹ (u, v, 1)`` (N, 3), cached per dtype."""
+        hit = self._rays.get(("out", dtype))
         if hit is None:
             w, h = self.output_size
             vv, uu = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64),
                                     indexing="ij")
             q = torch.stack([uu.reshape(-1), vv.reshape(-1), torch.ones(w * h, dtype=torch.float64)], dim=1)
             K_inv = torch.linalg.inv(torch.as_tensor(self.calibration.thermal.K, dtype=torch.float64))
-            hit = torch.stack([q, q @ K_inv.T])
-            self._rays[("out",)] = hit
+            hit = torch.stack([q, q @ K_inv.T]).to(dtype)
+            self._rays[("out", dtype)] = hit
         return hit[0], hit[1]
 
-    def _finish_rgb(self, undist: torch.Tensor, ok: torch.Tensor, dtype: torch.dtype
-                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _finish_rgb(self, undist: torch.Tensor, ok: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Undistorted RGB pixels (N, 2) -> distorted ones (Ht, Wt, 2) and where they are seen (Ht, Wt)."""
         cam = self.calibration.rgb
-        K = torch.as_tensor(cam.K, dtype=torch.float64)
+        K = torch.as_tensor(cam.K, dtype=undist.dtype)
         r = torch.linalg.norm((undist - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)
         fin = ok & torch.isfinite(r)
         r_needed = float(r[fin].max()) if fin.any() else 1.0
@@ -224,29 +223,32 @@ class RGBTWarp(torch.nn.Module):
         if bucket not in self._limits:
             self._limits[bucket] = _radial_limit(cam, 2.0 ** bucket / 8)
         ok = fin & (r < self._limits[bucket])
-        pts = distort_pixels(torch.where(ok[:, None], undist, K[:2, 2]).to(dtype), cam)
+        pts = distort_pixels(torch.where(ok[:, None], undist, K[:2, 2]), cam)
         ok = ok & torch.isfinite(pts).all(dim=-1)
         w, h = self.output_size
         return pts.reshape(h, w, 2), ok.reshape(h, w)
 
     def _plane_map(self, plane: Plane) -> tuple[torch.Tensor, torch.Tensor]:
-        """The RGB map of a plane (float32: its cost is paid per sample), cached for a few planes."""
+        """The RGB map of a plane, cached for a few planes. Float32 (its cost is paid per sample; the error
+        is under 0.001 px at 8000 px wide), the homography itself in float64."""
         key = plane.key()
         hit = self._plane_maps.pop(key, None)
         if hit is None:
+            f32 = torch.float32
             R, t = self._extrinsics("a per-sample plane")
-            q, rays = self._out_rays()
-            H_inv = torch.as_tensor(np.linalg.inv(self.homography_for_plane(plane)), dtype=torch.float64)
+            q, rays = self._out_rays(f32)
+            H_inv = torch.as_tensor(np.linalg.inv(self.homography_for_plane(plane)), dtype=f32)
             hom = q @ H_inv.T
             undist = hom[:, :2] / hom[:, 2:]
             n = torch.as_tensor(plane.normal, dtype=torch.float64)
+            R_z, t_z = R[:, 2].to(f32), float(t @ R[:, 2])
             if math.isfinite(plane.distance_m):  # both cameras must meet the plane in front of them
                 n_t = R @ n
-                lam = (plane.distance_m + n_t @ t) / (rays @ n_t)
-                front = (lam > 0) & (lam * (rays @ R[:, 2]) - t @ R[:, 2] > 0)
+                lam = float(plane.distance_m + n_t @ t) / (rays @ n_t.to(f32))
+                front = (lam > 0) & (lam * (rays @ R_z) > t_z)
             else:
-                front = rays @ R[:, 2] > 0
-            hit = self._finish_rgb(undist, front, torch.float32)
+                front = rays @ R_z > 0
+            hit = self._finish_rgb(undist, front)
             while len(self._plane_maps) >= _MAX_CACHED_PLANES:
                 self._plane_maps.pop(next(iter(self._plane_maps)))
         self._plane_maps[key] = hit
@@ -293,7 +295,7 @@ class RGBTWarp(torch.nn.Module):
                                               self.calibration.rgb.image_size, self._density,
                                               tolerance=self.depth_tolerance)
         undist = (X / X[:, 2:].clamp(min=1e-9)) @ K_rgb.T
-        return self._finish_rgb(undist[:, :2], ok, torch.float64)
+        return self._finish_rgb(undist[:, :2], ok)
 
     def _rgb_maps(self, plane: Any, depth: Any, n: int) -> list[tuple[torch.Tensor, torch.Tensor]] | None:
         """Per-sample RGB maps (one, or one per batch element), or None for the fixed geometry."""
