@@ -28,6 +28,9 @@ from rgbt.calibration import RigCalibration, load_calibration
 from rgbt.errors import DatasetError, DatasetNotFoundError
 from rgbt.io import IMAGE_SUFFIXES, ImageReadError, open_pillow, read_image, read_thermal
 from rgbt.pairing import pair_images, read_csv_rows
+from rgbt.planes import GeometryError, parse_normal
+from rgbt.sample_geometry import SampleGeometry
+from rgbt.score import registration_score
 from rgbt.utils import list_images
 from rgbt.warp import RGBTWarp, input_scale
 
@@ -45,12 +48,15 @@ _SKIPPABLE = (OSError, ValueError)
 
 @dataclass(frozen=True)
 class RGBTPair:
-    """One sample's files. ``distance_m`` (optional) overrides the dataset's default plane distance."""
+    """One sample's files. ``distance_m`` (optional) overrides the dataset's default plane distance;
+    ``plane_normal`` (RGB frame) and ``depth`` (a depth image file) are per-sample geometry (rgbt.sample_geometry)."""
 
     rgb: Path
     thermal: Path
     mask: Path | None = None
     distance_m: float | None = None
+    plane_normal: tuple[float, float, float] | None = None
+    depth: Path | None = None
 
 
 # ---------------------------------------------------------------------------------------------- decoding
@@ -167,10 +173,10 @@ def _as_pair(item: Any) -> RGBTPair:
     if isinstance(item, RGBTPair):
         return item
     if isinstance(item, dict):
-        d = item.get("distance_m")
-        m = item.get("mask")
+        d, m, n, z = (item.get(k) for k in ("distance_m", "mask", "plane_normal", "depth"))
         return RGBTPair(Path(item["rgb"]), Path(item["thermal"]), Path(m) if m else None,
-                        float(d) if d not in (None, "") else None)
+                        float(d) if d not in (None, "") else None, parse_normal(n) if n not in (None, "") else None,
+                        Path(z) if z else None)
     seq = list(item)
     if not 2 <= len(seq) <= 4:
         raise ValueError(f"a pair is (rgb, thermal[, mask[, distance_m]]), got {item!r}")
@@ -287,6 +293,11 @@ class RGBTDataset(torch.utils.data.Dataset):
         skip_log_dir: with ``on_error="skip"``, the folder where every process (each DataLoader worker)
             records the files it skipped, one ``skipped-HOST-PID.jsonl`` each (default: a temporary
             folder removed with the dataset). ``skipped_files()`` reads them.
+        geometry: ``"fixed"`` (default, as before), ``"metadata"`` (each pair's plane from its DJI XMP) or
+            ``"manifest"`` (the ``distance_m`` / ``plane_normal`` columns); ``depth_dir``: depth images by stem
+            (uint16 mm or float m, registered to the RGB camera; ``depth_scale`` m per count). See
+            :mod:`rgbt.sample_geometry` for fallbacks and the meta keys (``plane``, ``geometry``, ...).
+        score: add ``meta["registration"]`` (``rgbt.score.registration_score``: edge alignment, residual shift).
 
     Skipping bad files (``on_error="skip"``)
     ----------------------------------------
@@ -312,7 +323,8 @@ class RGBTDataset(torch.utils.data.Dataset):
                  distance_m: float | None = None, transforms: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
                  thermal_range: tuple[float, float] | None = None, mask_frame: str = "thermal",
                  ignore_index: int = 255, reduced_decode: bool = True, thermal_mode: str = "auto",
-                 on_error: str = "raise", skip_log_dir: str | Path | None = None) -> None:
+                 on_error: str = "raise", skip_log_dir: str | Path | None = None, geometry: str = "fixed",
+                 depth_dir: str | Path | None = None, depth_scale: float | None = None, score: bool = False) -> None:
         if on_error not in _ON_ERROR:
             raise ValueError(f"on_error must be 'raise' or 'skip', got {on_error!r}")
         self.calibration = load_calibration(calibration)
@@ -340,6 +352,10 @@ class RGBTDataset(torch.utils.data.Dataset):
         self.on_error = on_error
         self._skips = _SkipLog(skip_log_dir) if on_error == "skip" else None
         self._bad: dict[int, str] = {}  # indices this process found unreadable (on_error="skip"), with the reason
+        self.geometry = geometry
+        self.score = score
+        self._geometry = SampleGeometry(geometry, n=len(self.samples), depth_dir=depth_dir, depth_scale=depth_scale,
+                                        any_depth=any(s.depth is not None for s in self.samples))
 
     # --- constructors -----------------------------------------------------------------------------------
     @classmethod
@@ -384,7 +400,8 @@ class RGBTDataset(torch.utils.data.Dataset):
                       distance_m: float | None = None,
                       transforms: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
                       **kwargs: Any) -> RGBTDataset:
-        """Samples from a CSV with columns ``rgb``, ``thermal``, optional ``mask``, ``distance_m``.
+        """Samples from a CSV with columns ``rgb``, ``thermal``, optional ``mask``, ``distance_m``, ``plane_normal``
+        (RGB frame, ``"0 0 1"`` or ``"0;0;1"``) and ``depth`` (a depth image).
 
         ``kwargs`` (``on_error``, ``skip_log_dir``, ...) go to the constructor; a listed file that does not
         exist raises when its sample is read (or is skipped with ``on_error="skip"``).
@@ -404,7 +421,12 @@ class RGBTDataset(torch.utils.data.Dataset):
             if d is not None and not d > 0:
                 raise DatasetError(f"{path}:{line}: distance_m must be positive, got {d}")
             mask = base / row["mask"] if row.get("mask") else None
-            items.append(RGBTPair(base / row["rgb"], base / row["thermal"], mask, d))
+            try:
+                normal = parse_normal(row["plane_normal"]) if row.get("plane_normal") else None
+            except GeometryError as e:
+                raise DatasetError(f"{path}:{line}: {e}") from None
+            depth = base / row["depth"] if row.get("depth") else None
+            items.append(RGBTPair(base / row["rgb"], base / row["thermal"], mask, d, normal, depth))
         return cls(items, calibration, distance_m=distance_m, transforms=transforms, **kwargs)
 
     # --- per-process state -------------------------------------------------------------------------------
@@ -442,6 +464,11 @@ class RGBTDataset(torch.utils.data.Dataset):
         if self.transforms is not None:
             sample = self.transforms(sample)
         return sample
+
+    def geometry_fallbacks(self) -> dict[int, str]:
+        """Samples this process warped with a simpler geometry than asked for (no usable metadata, plane or
+        depth), with the reason; see :mod:`rgbt.sample_geometry`."""
+        return dict(self._geometry.log.all)
 
     def skipped_files(self) -> list[dict[str, Any]]:
         """Every file skipped so far by this dataset and its copies in worker processes (``on_error="skip"``).
@@ -489,7 +516,7 @@ class RGBTDataset(torch.utils.data.Dataset):
     def _load(self, index: int) -> dict[str, Any]:
         """Read and warp sample ``index`` (0 <= index < len), transforms not applied."""
         s = self.samples[index]
-        warp, density = self._warp(s.distance_m)
+        warp, density = self._warp(s.distance_m if self.geometry == "fixed" else None)
         cal_rgb = self.calibration.rgb.image_size
 
         def reduction(full: tuple[int, int]) -> int:
@@ -512,7 +539,9 @@ class RGBTDataset(torch.utils.data.Dataset):
         # HWC float32 viewed as (1, 3, h, w): grid_sample reads the channels-last strides directly
         rgb_t = torch.from_numpy(rgb_np.astype(np.float32)).permute(2, 0, 1)[None]
         th_t = torch.from_numpy(th_np)[None, None]
-        image, valid = warp(rgb_t, th_t, rgb_scale=(sx / red, sy / red), return_valid=True)
+        geo = self._geometry.resolve(index, s, warp.plane_distance_m)
+        image, valid = warp(rgb_t, th_t, rgb_scale=(sx / red, sy / red), return_valid=True, plane=geo.plane,
+                            depth=geo.depth)
         image = image[0]
         image[:3] /= rgb_max
         image[:3].clamp_(0.0, 1.0)  # bilinear weights can overshoot 1 by an ulp
@@ -522,16 +551,20 @@ class RGBTDataset(torch.utils.data.Dataset):
             "rgb_path": str(s.rgb), "thermal_path": str(s.thermal),
             "distance_m": warp.plane_distance_m, "calibration_hash": self.calibration_hash,
             "thermal_range": th_range, "thermal_dtype": str(th_info.get("dtype", "")),
-            "thermal_source": str(th_info.get("source", "")), "rgb_reduction": red,
+            "thermal_source": str(th_info.get("source", "")), "rgb_reduction": red, **geo.meta,
         }
+        if geo.plane is not None:
+            meta["distance_m"] = geo.plane.distance_m
+        if self.score:
+            meta["registration"] = registration_score(image, valid).to_meta()
         sample: dict[str, Any] = {"image": image, "valid": valid}
         if s.mask is not None:
-            sample["mask"] = self._read_mask(s.mask, warp, valid[0])
+            sample["mask"] = self._read_mask(s.mask, warp, valid[0], geo)
             meta["mask_path"] = str(s.mask)
         sample["meta"] = meta
         return sample
 
-    def _read_mask(self, path: Path, warp: RGBTWarp, valid: torch.Tensor) -> torch.Tensor:
+    def _read_mask(self, path: Path, warp: RGBTWarp, valid: torch.Tensor, geo: Any) -> torch.Tensor:
         raw = read_image(path, color=False)
         if raw.dtype.kind not in "ui":
             raise ImageReadError(f"{path}: a label mask must hold integers, got {raw.dtype}")
@@ -540,7 +573,7 @@ class RGBTDataset(torch.utils.data.Dataset):
             input_scale((raw.shape[1], raw.shape[0]), cam.image_size)
         except ValueError as e:
             raise ImageReadError(f"{path}: {e}") from None
-        labels = warp.warp_labels(raw, self.mask_frame, fill=self.ignore_index)
+        labels = warp.warp_labels(raw, self.mask_frame, fill=self.ignore_index, plane=geo.plane, depth=geo.depth)
         return labels.masked_fill_(~valid, self.ignore_index)
 
     def __repr__(self) -> str:
