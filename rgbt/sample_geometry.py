@@ -29,13 +29,14 @@ from typing import Any
 
 import numpy as np
 
-from rgbt.errors import DatasetError, GeometryError
+from rgbt.errors import DatasetError, GeometryError, ImageReadError
+from rgbt.io.budget import image_size
 from rgbt.io.depth import DEPTH_SUFFIXES, read_depth
 from rgbt.io.xmp import DroneMetadata, read_drone_metadata
 from rgbt.planes import Plane, fixed_plane, plane_from_metadata
 from rgbt.utils import list_images
 
-__all__ = ["GEOMETRIES", "SampleGeometry", "ResolvedGeometry", "depth_files_by_stem"]
+__all__ = ["GEOMETRIES", "SampleGeometry", "ResolvedGeometry", "depth_files_by_stem", "inspect_files"]
 
 GEOMETRIES = ("fixed", "metadata", "manifest")
 _MAX_CACHED = 100_000
@@ -186,3 +187,32 @@ class SampleGeometry:
             return ResolvedGeometry(None, None, meta)
         meta.update(geometry="plane", plane=plane.to_meta(), plane_note=note)
         return ResolvedGeometry(plane, None, meta)
+
+
+def inspect_files(*paths: str | Path) -> dict[str, Any]:
+    """What rgbt reads from one image file or a pair (RGB first): camera, size, drone metadata, plane.
+
+    Returns:
+        ``{"files": [{"path", "camera", "size"}...], "metadata": DroneMetadata.to_dict() (merged),
+        "plane": Plane.to_meta() + {"note", "axis_distance_m"} or None, "plane_note": why not}``.
+
+    Raises:
+        ImageReadError: a file is missing or unreadable.
+    """
+    files, md = [], None
+    for p in map(Path, paths):
+        one = read_drone_metadata(p)
+        try:
+            w, h = image_size(p)
+            size: list[int] | None = [w, h]
+        except ImageReadError:
+            if not p.is_file():
+                raise
+            size = None
+        files.append({"path": str(p), "camera": one.camera, "size": size, "problems": one.problems})
+        md = one if md is None else md.merged(one)
+    assert md is not None
+    plane, why = plane_from_metadata(md)
+    shown = None if plane is None else {**plane.to_meta(), "note": plane.note,
+                                         "axis_distance_m": plane.axis_distance_m}
+    return {"files": files, "metadata": md.to_dict(), "plane": shown, "plane_note": why}

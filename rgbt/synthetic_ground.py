@@ -93,6 +93,7 @@ class GroundScene:
     rgb: np.ndarray | None = None  # (H, W, 3) uint8
     thermal: np.ndarray | None = None  # (h, w) uint8
     depth_mm: np.ndarray | None = None  # (H, W) uint16, registered to the RGB camera, 0 = none
+    thermal_depth_mm: np.ndarray | None = None  # (h, w) uint16, registered to the thermal camera (raw frame)
     xmp: dict[str, Any] = field(default_factory=dict)  # DJI XMP values (ground scenes)
     pose: dict[str, float] = field(default_factory=dict)
 
@@ -350,8 +351,9 @@ def ground_scene(rig: SyntheticRig, altitude_m: float, pitch_deg: float, roll_de
 
 def two_plane_scene(rig: SyntheticRig, near_m: float = 2.5, far_m: float = 15.0, *, seed: int = 0,
                     render: bool = True) -> GroundScene:
-    """A tagged wall ``far_m`` away (tilted 20 degrees) and a tagged panel ``near_m`` away covering part of
-    the view, with the RGB-registered depth image (uint16 mm) when rendered."""
+    """A tagged wall ``far_m`` away (tilted 20 degrees) and a tagged panel ``near_m`` away covering the middle of
+    the view, with depth images (uint16 mm) registered to the RGB and to the thermal camera (always made; the
+    images only with ``render``)."""
     rng = np.random.default_rng(seed)
     tilt = math.radians(20.0)
     e1 = np.array([math.cos(tilt), 0.0, math.sin(tilt)])
@@ -368,8 +370,15 @@ def two_plane_scene(rig: SyntheticRig, near_m: float = 2.5, far_m: float = 15.0,
     scene = GroundScene(planes, rgb_uv, th_uv, k, pose={"near_m": near_m, "far_m": far_m})
     if render:
         scene.rgb, scene.thermal, depth = _render(rig, planes, rng)
-        scene.depth_mm = np.where(np.isfinite(depth), np.round(depth * 1000), 0).clip(0, 65535).astype(np.uint16)
+    else:
+        depth = _cast(planes, rig.rgb, 1)[1]
+    scene.depth_mm = _millimetres(depth)
+    scene.thermal_depth_mm = _millimetres(_cast([p.to_camera(rig.R, rig.t) for p in planes], rig.thermal, 1)[1])
     return scene
+
+
+def _millimetres(depth_m: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(depth_m), np.round(depth_m * 1000), 0).clip(0, 65535).astype(np.uint16)
 
 
 # ---------------------------------------------------------------------------------------------- files
