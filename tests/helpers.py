@@ -634,3 +634,44 @@ def jpeg_with_size(jpeg: bytes, width: int, height: int) -> bytes:
             return jpeg[: i + 5] + struct.pack(">HH", height, width) + jpeg[i + 9 :]
         i += 2 + length
     raise AssertionError("no SOF segment")
+
+
+# --- geometry per sample (issue 12: DJI XMP, planes, depth, registration score) ---------------------------------
+from rgbt.synthetic_ground import registration_errors  # noqa: E402 - this block's own import
+
+
+def realdata_path(*parts: str) -> Path | None:
+    """A file of the shared real data (``$RGBT_REALDATA``, else ../shared/realdata beside the checkout, else
+    /work/shared/realdata), or None when it is absent."""
+    roots = [Path(os.environ["RGBT_REALDATA"])] if os.environ.get("RGBT_REALDATA") else []
+    here = Path(__file__).resolve().parents[1]
+    roots += [here.parent / "shared" / "realdata", here.parents[1] / "shared" / "realdata"]
+    for r in roots:
+        if (r.joinpath(*parts)).is_file():
+            return r.joinpath(*parts)
+    return None
+
+
+_GEOM_RIGS: dict[tuple, SyntheticRig] = {}
+
+
+def geometry_rig(seed: int = 0, rgb_size: tuple[int, int] = (960, 720), thermal_size: tuple[int, int] = (640, 512),
+                 baseline_m: float = 0.06) -> SyntheticRig:
+    """A synthetic rig for the per-sample geometry tests (cached): 6 cm baseline unless given."""
+    key = (seed, rgb_size, thermal_size, baseline_m)
+    if key not in _GEOM_RIGS:
+        _GEOM_RIGS[key] = make_rig(seed=seed, rgb_size=rgb_size, thermal_size=thermal_size, baseline_m=baseline_m)
+    return _GEOM_RIGS[key]
+
+
+def truth_errors(rig: SyntheticRig, scene, warp, **geometry) -> tuple[np.ndarray, np.ndarray]:
+    """Per truth point of a ``rgbt.synthetic_ground`` scene: output-pixel error of ``warp`` with ``plane=`` or
+    ``depth=`` (or its own geometry), and the thermal output row of each point used."""
+    m, ok = warp.rgb_sample_points(**geometry)
+    err, idx = registration_errors(rig, scene, m.double().numpy(), ok.numpy())
+    rows = rig.thermal.undistort_points(scene.thermal_uv[idx])[:, 1]
+    return err, rows
+
+
+def rms_of(err: np.ndarray) -> float:
+    return float(np.sqrt((np.linalg.norm(err, axis=1) ** 2).mean()))
