@@ -92,7 +92,7 @@ def sample_depth(depth: torch.Tensor, uv: torch.Tensor, tolerance: float) -> tup
 def points_from_rgb_depth(depth: torch.Tensor, rays: torch.Tensor, rays_t: torch.Tensor, K_t: torch.Tensor,
                           R: torch.Tensor, t: torch.Tensor, out_size: tuple[int, int],
                           to_depth_px: Callable[[torch.Tensor], torch.Tensor], *, tolerance: float = 0.03,
-                          iterations: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
+                          iterations: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
     """The RGB-frame point each output pixel sees, from a depth image registered to the RGB camera.
 
     Args:

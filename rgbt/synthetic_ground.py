@@ -40,6 +40,7 @@ from rgbt.utils import bilinear
 __all__ = [
     "GroundScene",
     "ScenePlane",
+    "covisible",
     "gimbal_camera_axes",
     "ground_scene",
     "registration_errors",
@@ -273,6 +274,31 @@ def _truth(rig: SyntheticRig, planes: list[ScenePlane]) -> tuple[np.ndarray, np.
     if not out_r:
         return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, int)
     return np.concatenate(out_r), np.concatenate(out_t), np.concatenate(out_k)
+
+
+def covisible(rig: SyntheticRig, planes: list[ScenePlane]) -> np.ndarray:
+    """Output pixels (undistorted thermal frame, (h, w) bool) whose surface point the RGB camera sees too:
+    a plane hit, in front of both cameras, inside the RGB image and not hidden there by a nearer plane."""
+    w, h = rig.thermal.image_size
+    uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    rays = np.stack([uu, vv, np.ones_like(uu)], -1) @ np.linalg.inv(rig.thermal.K).T
+    th_planes = [p.to_camera(rig.R, rig.t) for p in planes]
+    depth = np.full((h, w), np.inf)
+    for pl in th_planes:
+        depth = np.minimum(depth, _hit(pl, rays)[0])
+    seen = np.isfinite(depth)
+    X = ((np.where(seen, depth, 1.0)[..., None] * rays - rig.t) @ rig.R).reshape(-1, 3)
+    z = X[:, 2]
+    ok = seen.reshape(-1) & (z > 0)
+    r_rays = X / np.where(ok, z, 1.0)[:, None]
+    nearest = np.full(len(X), np.inf)
+    for pl in planes:
+        nearest = np.minimum(nearest, _hit(pl, r_rays)[0])
+    ok &= z <= nearest * (1 + 1e-6)
+    uv = rig.rgb.project(np.where(ok[:, None], X, [0.0, 0.0, 1.0]))
+    W, H = rig.rgb.image_size
+    ok &= (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+    return ok.reshape(h, w)
 
 
 def registration_errors(rig: SyntheticRig, scene: GroundScene, rgb_map: np.ndarray,

@@ -18,6 +18,11 @@ from rgbt.synthetic_ground import ground_scene
 from rgbt.warp import RGBTWarp
 
 
+@pytest.fixture(autouse=True)
+def _one_thread(one_torch_thread):
+    """One torch thread (as a DataLoader worker; and kind to the shared test machine)."""
+
+
 @pytest.fixture(scope="module")
 def rig():
     return geometry_rig()
