@@ -32,10 +32,26 @@ the same RGB cell).
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
+import numpy as np
 import torch
 
-__all__ = ["sample_depth", "splat_min", "points_from_rgb_depth", "points_from_thermal_depth"]
+from rgbt.io.depth import depth_to_metres, read_depth
+
+__all__ = ["depth_tensor", "sample_depth", "splat_min", "points_from_rgb_depth", "points_from_thermal_depth"]
+
+
+def depth_tensor(depth: str | Path | np.ndarray | torch.Tensor, depth_scale: float | None = None) -> torch.Tensor:
+    """A depth file, array or tensor as a float64 CPU tensor of metres, 0 = none (``rgbt.io.depth`` conventions:
+    integers are ``depth_scale`` metres each, default millimetres; floats are metres)."""
+    if isinstance(depth, (str, Path)):
+        return torch.from_numpy(read_depth(depth, depth_scale)).to(torch.float64)
+    if isinstance(depth, torch.Tensor):
+        d = depth.detach().to("cpu")
+        d = d.to(torch.float64) * (depth_scale or (1.0 if d.is_floating_point() else 0.001))
+        return torch.where(torch.isfinite(d) & (d > 0), d, torch.zeros_like(d))
+    return torch.from_numpy(depth_to_metres(np.asarray(depth), depth_scale)).to(torch.float64)
 
 
 def splat_min(uv: torch.Tensor, z: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:

@@ -18,7 +18,7 @@ from first principles (forward / right / down axes), independently of :mod:`rgbt
 the two catches a sign error in either.
 
 Truth: every tag corner and centre visible and unoccluded in both cameras, with its exact distorted pixel in
-each (``rgb_uv``, ``thermal_uv``) and its plane (``plane_index``). :func:`registration_errors` turns any
+each (``rgb_uv``, ``thermal_uv``) and its plane (``plane_index``). :func:`warp_errors` turns any
 warp's RGB sampling map into per-point errors in output (undistorted thermal) pixels.
 """
 
@@ -43,7 +43,7 @@ __all__ = [
     "covisible",
     "gimbal_camera_axes",
     "ground_scene",
-    "registration_errors",
+    "warp_errors",
     "two_plane_scene",
     "write_ground_scene",
     "write_two_plane_scene",
@@ -301,7 +301,7 @@ def covisible(rig: SyntheticRig, planes: list[ScenePlane]) -> np.ndarray:
     return ok.reshape(h, w)
 
 
-def registration_errors(rig: SyntheticRig, scene: GroundScene, rgb_map: np.ndarray,
+def warp_errors(rig: SyntheticRig, scene: GroundScene, rgb_map: np.ndarray,
                         valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per truth point: where the RGB content lands in the output minus where the thermal content is.
 

@@ -29,9 +29,9 @@ import torch.nn.functional as F
 from kornia.geometry.linalg import transform_points
 
 from rgbt.calibration import CameraModel, RigCalibration, homography_from_extrinsics, load_calibration
+from rgbt.depth import depth_tensor as _depth_tensor
 from rgbt.depth import points_from_rgb_depth, points_from_thermal_depth, sample_depth
 from rgbt.errors import CalibrationError, GeometryError, WarpInputError
-from rgbt.io.depth import depth_tensor as _depth_tensor
 from rgbt.pixels import distort_pixels, input_scale, pixels_to_grid
 from rgbt.pixels import grid_from_map as _grid_from_map
 from rgbt.pixels import per_item as _per_item

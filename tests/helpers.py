@@ -637,7 +637,7 @@ def jpeg_with_size(jpeg: bytes, width: int, height: int) -> bytes:
 
 
 # --- geometry per sample (issue 12: DJI XMP, planes, depth, registration score) ---------------------------------
-from rgbt.synthetic_ground import registration_errors  # noqa: E402 - this block's own import
+from rgbt.synthetic_ground import warp_errors  # noqa: E402 - this block's own import
 
 
 def realdata_path(*parts: str) -> Path | None:
@@ -668,7 +668,7 @@ def truth_errors(rig: SyntheticRig, scene, warp, **geometry) -> tuple[np.ndarray
     """Per truth point of a ``rgbt.synthetic_ground`` scene: output-pixel error of ``warp`` with ``plane=`` or
     ``depth=`` (or its own geometry), and the thermal output row of each point used."""
     m, ok = warp.rgb_sample_points(**geometry)
-    err, idx = registration_errors(rig, scene, m.double().numpy(), ok.numpy())
+    err, idx = warp_errors(rig, scene, m.double().numpy(), ok.numpy())
     rows = rig.thermal.undistort_points(scene.thermal_uv[idx])[:, 1]
     return err, rows
 

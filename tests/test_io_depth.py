@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 import torch
 
+from rgbt.depth import depth_tensor
 from rgbt.errors import ImageReadError
-from rgbt.io.depth import depth_tensor, depth_to_metres, read_depth
+from rgbt.io.depth import depth_to_metres, read_depth
 
 
 def test_conventions_millimetres_metres_and_no_depth():

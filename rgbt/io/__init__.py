@@ -21,7 +21,8 @@ A decoder outside this package calls ``check_pixel_budget(path)`` first (or open
 Modules: :mod:`~rgbt.io.images` (``read_image``), :mod:`~rgbt.io.jpeg` (marker segments),
 :mod:`~rgbt.io.headers` (sizes from headers), :mod:`~rgbt.io.budget` (the pixel budget),
 :mod:`~rgbt.io.radiometric` (DJI / FLIR raw), :mod:`~rgbt.io.palettes`, :mod:`~rgbt.io.thermal`
-(``read_thermal``). This package only re-exports them.
+(``read_thermal``), :mod:`~rgbt.io.xmp` (DJI drone metadata from XMP), :mod:`~rgbt.io.depth` (depth images).
+This package only re-exports them.
 """
 
 from rgbt.errors import ImageBudgetError
@@ -34,10 +35,12 @@ from rgbt.io.budget import (
     open_pillow,
     set_max_image_pixels,
 )
+from rgbt.io.depth import depth_to_metres, read_depth
 from rgbt.io.images import IMAGE_SUFFIXES, ImageReadError, decode_image, read_image
 from rgbt.io.palettes import PALETTES, infer_palette, palette_lut, palette_to_scalar
 from rgbt.io.radiometric import read_radiometric_jpeg
 from rgbt.io.thermal import THERMAL_MODES, read_thermal
+from rgbt.io.xmp import DroneMetadata, XmpError, read_drone_metadata
 
 __all__ = [
     "DEFAULT_MAX_PIXELS",
@@ -59,4 +62,9 @@ __all__ = [
     "palette_lut",
     "PALETTES",
     "THERMAL_MODES",
+    "DroneMetadata",
+    "XmpError",
+    "read_drone_metadata",
+    "depth_to_metres",
+    "read_depth",
 ]

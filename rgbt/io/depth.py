@@ -15,13 +15,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from rgbt.errors import ImageBudgetError, ImageReadError
 from rgbt.io.budget import max_image_pixels
 from rgbt.io.images import read_image
 
-__all__ = ["DEPTH_SUFFIXES", "depth_tensor", "depth_to_metres", "read_depth"]
+__all__ = ["DEPTH_SUFFIXES", "depth_to_metres", "read_depth"]
 
 DEPTH_SUFFIXES = (".png", ".tif", ".tiff", ".npy", ".pgm")
 _DEFAULT_SCALE = 0.001  # millimetres
@@ -82,13 +81,3 @@ def read_depth(path: str | Path, depth_scale: float | None = None) -> np.ndarray
     except (TypeError, ValueError) as e:
         raise ImageReadError(f"{p}: {e}") from None
 
-
-def depth_tensor(depth: str | Path | np.ndarray | torch.Tensor, depth_scale: float | None = None) -> torch.Tensor:
-    """A depth file, array or tensor as a float64 CPU tensor of metres (0 = none); see :func:`depth_to_metres`."""
-    if isinstance(depth, (str, Path)):
-        return torch.from_numpy(read_depth(depth, depth_scale)).to(torch.float64)
-    if isinstance(depth, torch.Tensor):
-        d = depth.detach().to("cpu")
-        d = d.to(torch.float64) * (depth_scale or (1.0 if d.is_floating_point() else _DEFAULT_SCALE))
-        return torch.where(torch.isfinite(d) & (d > 0), d, torch.zeros_like(d))
-    return torch.from_numpy(depth_to_metres(np.asarray(depth), depth_scale)).to(torch.float64)
