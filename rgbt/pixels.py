@@ -158,6 +158,21 @@ def grid_from_map(pts: torch.Tensor, ok: torch.Tensor, input_size: tuple[int, in
     return grid[None].to(device=device, dtype=dtype), (ok & inside).to(device)
 
 
+def grid_from_map_fast(pts: torch.Tensor, ok: torch.Tensor, input_size: tuple[int, int], scale: tuple[float, float],
+                       device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """``grid_from_map`` in one fused multiply-add (``grid = pts * a + b``) for per-sample maps, whose grid is
+    built for every sample: the same grid to rounding, and the same inside test (1e-6 input pixels)."""
+    sx, sy = scale
+    w, h = input_size
+    gx, gy = 2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)
+    a = torch.tensor([sx * gx, sy * gy], dtype=pts.dtype)
+    b = torch.tensor([(0.5 * sx - 0.5) * gx - 1.0, (0.5 * sy - 0.5) * gy - 1.0], dtype=pts.dtype)
+    grid = torch.addcmul(b, pts, a)
+    lim = torch.tensor([1.0 + 1e-6 * gx, 1.0 + 1e-6 * gy], dtype=pts.dtype)
+    inside = (grid.abs() <= lim).all(dim=-1)
+    return grid[None].to(device=device, dtype=dtype), (ok & inside).to(device)
+
+
 def per_item(x: Any, n: int, what: str) -> list[Any]:
     """One value, or a sequence of ``n`` (one per batch element), as a list."""
     if isinstance(x, (list, tuple)) and not (what == "plane" and len(x) == 2 and not isinstance(x[0], Plane)):

@@ -34,6 +34,7 @@ from rgbt.depth import points_from_rgb_depth, points_from_thermal_depth, sample_
 from rgbt.errors import CalibrationError, GeometryError, WarpInputError
 from rgbt.pixels import distort_pixels, input_scale, pixels_to_grid
 from rgbt.pixels import grid_from_map as _grid_from_map
+from rgbt.pixels import grid_from_map_fast as _grid_from_map_fast
 from rgbt.pixels import per_item as _per_item
 from rgbt.pixels import radial_limit as _radial_limit
 from rgbt.planes import Plane, as_plane
@@ -42,6 +43,7 @@ __all__ = ["RGBTWarp", "Plane", "distort_pixels", "pixels_to_grid", "input_scale
 
 _CAMERAS = ("rgb", "thermal")
 _MAX_CACHED_PLANES = 4
+_COARSE = 8  # output pixels between the exact lens-distortion samples of a per-sample plane map
 PlaneLike = Plane | tuple[Any, float]
 
 
@@ -212,47 +214,130 @@ class RGBTWarp(torch.nn.Module):
             self._rays[("out", dtype)] = hit
         return hit[0], hit[1]
 
+    def _radial_ok(self, undist: torch.Tensor, ok: torch.Tensor, r_needed: float | None = None) -> torch.Tensor:
+        """``ok`` and finite and inside the RGB lens model's one-to-one radius (``_radial_limit``, cached).
+
+        With ``r_needed`` (a radius no point exceeds) a limit beyond it makes the per-point check unnecessary."""
+        cam = self.calibration.rgb
+        K = torch.as_tensor(cam.K, dtype=undist.dtype)
+        if r_needed is not None:
+            if self._limit(r_needed) > r_needed:
+                return ok & torch.isfinite(undist).all(dim=-1)
+        r = torch.linalg.norm((undist - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)
+        fin = ok & torch.isfinite(r)
+        return fin & (r < self._limit(float(r[fin].max()) if fin.any() else 1.0))
+
+    def _limit(self, r_needed: float) -> float:
+        bucket = math.ceil(math.log2(max(r_needed, 1e-3) * 8))
+        if bucket not in self._limits:
+            self._limits[bucket] = _radial_limit(self.calibration.rgb, 2.0 ** bucket / 8)
+        return self._limits[bucket]
+
     def _finish_rgb(self, undist: torch.Tensor, ok: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Undistorted RGB pixels (N, 2) -> distorted ones (Ht, Wt, 2) and where they are seen (Ht, Wt)."""
         cam = self.calibration.rgb
-        K = torch.as_tensor(cam.K, dtype=undist.dtype)
-        r = torch.linalg.norm((undist - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)
-        fin = ok & torch.isfinite(r)
-        r_needed = float(r[fin].max()) if fin.any() else 1.0
-        bucket = math.ceil(math.log2(max(r_needed, 1e-3) * 8))
-        if bucket not in self._limits:
-            self._limits[bucket] = _radial_limit(cam, 2.0 ** bucket / 8)
-        ok = fin & (r < self._limits[bucket])
-        pts = distort_pixels(torch.where(ok[:, None], undist, K[:2, 2]), cam)
+        ok = self._radial_ok(undist, ok)
+        pts = distort_pixels(torch.where(ok[:, None], undist, torch.as_tensor(cam.K[:2, 2], dtype=undist.dtype)), cam)
         ok = ok & torch.isfinite(pts).all(dim=-1)
         w, h = self.output_size
         return pts.reshape(h, w, 2), ok.reshape(h, w)
 
     def _plane_map(self, plane: Plane) -> tuple[torch.Tensor, torch.Tensor]:
-        """The RGB map of a plane, cached for a few planes. Float32 (its cost is paid per sample; the error
-        is under 0.001 px at 8000 px wide), the homography itself in float64."""
+        """The RGB map of a plane, cached for a few planes; float32 (its cost is paid per sample; the homography
+        itself in float64).
+
+        The homography is applied at every output pixel; the lens distortion, a smooth displacement, is
+        evaluated exactly on a grid every ``_COARSE`` output pixels and interpolated bilinearly (under 0.001
+        output px on the synthetic rigs; pixels next to an invalid grid point get the exact distortion)."""
         key = plane.key()
         hit = self._plane_maps.pop(key, None)
         if hit is None:
             f32 = torch.float32
             R, t = self._extrinsics("a per-sample plane")
-            q, rays = self._out_rays(f32)
-            H_inv = torch.as_tensor(np.linalg.inv(self.homography_for_plane(plane)), dtype=f32)
-            hom = q @ H_inv.T
-            undist = hom[:, :2] / hom[:, 2:]
+            w, h = self.output_size
+            u = torch.arange(w, dtype=f32)[None, :]
+            v = torch.arange(h, dtype=f32)[:, None]
+
+            def affine(c: torch.Tensor) -> torch.Tensor:  # c · (u, v, 1) at every output pixel, (Ht * Wt,)
+                c = c.to(torch.float64).tolist()
+                return (u * c[0] + (v * c[1] + c[2])).reshape(-1)
+
+            H_inv64 = torch.as_tensor(np.linalg.inv(self.homography_for_plane(plane)))
+            H_inv = H_inv64.to(f32)
+            z = affine(H_inv64[2])
+            undist = torch.stack([affine(H_inv64[0]) / z, affine(H_inv64[1]) / z], dim=1)
+            K_inv = torch.linalg.inv(torch.as_tensor(self.calibration.thermal.K, dtype=torch.float64))
             n = torch.as_tensor(plane.normal, dtype=torch.float64)
-            R_z, t_z = R[:, 2].to(f32), float(t @ R[:, 2])
+            ray_z = affine(K_inv.T @ R[:, 2])  # (R^T ray)_z of each thermal ray
+            t_z = float(t @ R[:, 2])
             if math.isfinite(plane.distance_m):  # both cameras must meet the plane in front of them
                 n_t = R @ n
-                lam = float(plane.distance_m + n_t @ t) / (rays @ n_t.to(f32))
-                front = (lam > 0) & (lam * (rays @ R_z) > t_z)
+                lam = float(plane.distance_m + n_t @ t) / affine(K_inv.T @ n_t)
+                front = (lam > 0) & (lam * ray_z > t_z)
             else:
-                front = rays @ R_z > 0
-            hit = self._finish_rgb(undist, front)
+                front = ray_z > 0
+            hit = self._distort_coarse(undist, front, H_inv)
             while len(self._plane_maps) >= _MAX_CACHED_PLANES:
                 self._plane_maps.pop(next(iter(self._plane_maps)))
         self._plane_maps[key] = hit
         return hit
+
+    def _coarse_grid(self, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The coarse grid's output pixels (n, 3) homogeneous and the bilinear interpolation matrices from it to
+        every output row (Ht, hc) and column (Wt, wc), cached."""
+        key = ("coarse", dtype)
+        if key not in self._rays:
+            w, h = self.output_size
+            wc, hc = math.ceil((w - 1) / _COARSE) + 1, math.ceil((h - 1) / _COARSE) + 1
+
+            def interp(n: int, m: int) -> torch.Tensor:
+                x = torch.arange(n, dtype=torch.float64) * (m - 1) / (n - 1)
+                i0 = torch.clamp(torch.floor(x).long(), max=m - 2)
+                f = x - i0
+                A = torch.zeros(n, m, dtype=torch.float64)
+                A[torch.arange(n), i0] = 1 - f
+                A[torch.arange(n), i0 + 1] += f
+                return A.to(dtype)
+
+            yy, xx = torch.meshgrid(torch.linspace(0, h - 1, hc, dtype=torch.float64),
+                                    torch.linspace(0, w - 1, wc, dtype=torch.float64), indexing="ij")
+            qc = torch.stack([xx.reshape(-1), yy.reshape(-1), torch.ones(hc * wc, dtype=torch.float64)], 1)
+            self._rays[key] = (qc.to(dtype), interp(h, hc), interp(w, wc))
+        return self._rays[key]
+
+    def _distort_coarse(self, undist: torch.Tensor, ok: torch.Tensor, H_inv: torch.Tensor
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Distorted RGB pixels (Ht, Wt, 2) of undistorted ones (N, 2) and where they are seen: the lens
+        displacement on a coarse grid, interpolated (exact next to grid points the lens model does not cover)."""
+        cam = self.calibration.rgb
+        w, h = self.output_size
+        c = torch.as_tensor(cam.K[:2, 2], dtype=undist.dtype)
+        if w < 3 * _COARSE or h < 3 * _COARSE:
+            ok = self._radial_ok(undist, ok)
+            pts = distort_pixels(torch.where(ok[:, None], undist, c), cam)
+            return pts.reshape(h, w, 2), (ok & torch.isfinite(pts).all(dim=-1)).reshape(h, w)
+        qc, Ay, Ax = self._coarse_grid(undist.dtype)
+        hc, wc = Ay.shape[1], Ax.shape[1]
+        hom = qc @ H_inv.T
+        uc = hom[:, :2] / hom[:, 2:]
+        okc = self._radial_ok(uc, hom[:, 2].abs() > 1e-12)
+        dc = distort_pixels(torch.where(okc[:, None], uc, c), cam) - uc
+        okc = okc & torch.isfinite(dc).all(dim=-1)
+        # the radius over the whole output: the coarse one plus what a cell spans, generously
+        K = torch.as_tensor(cam.K, dtype=undist.dtype)
+        rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)
+        r_needed = float(rc[okc].max()) * 1.25 if bool(okc.all()) else None
+        ok = self._radial_ok(undist, ok, r_needed)
+        dc = torch.where(okc[:, None], dc, torch.zeros_like(dc)).T.reshape(2, hc, wc)
+        up = (Ay @ dc @ Ax.T).reshape(2, -1).T  # separable bilinear interpolation
+        pts = undist + up
+        if not bool(okc.all()):
+            near_bad = (Ay @ (~okc).to(undist.dtype).reshape(hc, wc) @ Ax.T).reshape(-1) > 1e-6
+            exact = ok & near_bad
+            if bool(exact.any()):
+                pts[exact] = distort_pixels(undist[exact], cam)
+                ok = ok & torch.isfinite(pts).all(dim=-1)
+        return pts.reshape(h, w, 2), ok.reshape(h, w)  # undist finite where ok, the displacement everywhere
 
     def _depth_rays(self, size: tuple[int, int], scale: tuple[float, float]) -> torch.Tensor:
         """RGB rays (x, y, 1) through every pixel of a depth image of ``size`` at ``scale``, (Hd, Wd, 3)."""
@@ -366,7 +451,7 @@ class RGBTWarp(torch.nn.Module):
             size = (x.shape[-1], x.shape[-2])
             sc = self._scale(name, size, scale)
             if name == "rgb" and maps is not None:
-                hits = [_grid_from_map(*m, size, sc, x.device, x.dtype) for m in maps]
+                hits = [_grid_from_map_fast(*m, size, sc, x.device, x.dtype) for m in maps]
                 grid, ok = torch.cat([g for g, _ in hits]), torch.stack([o for _, o in hits])
             else:
                 grid, ok = self._grid(name, size, sc, x.device, x.dtype)

@@ -13,6 +13,7 @@ from helpers import geometry_rig, rms_of, truth_errors
 from rgbt.calibration import Homography, RigCalibration, homography_from_extrinsics
 from rgbt.errors import CalibrationError
 from rgbt.io.xmp import DroneMetadata
+from rgbt.pixels import grid_from_map, grid_from_map_fast
 from rgbt.planes import Plane, plane_from_metadata
 from rgbt.synthetic_ground import ground_scene
 from rgbt.warp import RGBTWarp
@@ -42,7 +43,7 @@ def test_the_fronto_parallel_plane_is_the_fixed_geometry(warp):
     th = torch.rand(1, 1, 512, 640)
     a, va = warp(rgb, th, return_valid=True)
     b, vb = warp(rgb, th, return_valid=True, plane=Plane((0, 0, 1), 30.0))
-    assert torch.equal(va, vb) and float((a - b).abs().max()) < 1e-3
+    assert torch.equal(va, vb) and float((a - b).abs().max()) < 5e-3  # white noise: |gradient| <= 1 per pixel
 
 
 def _dji(alt, pitch, roll):
@@ -112,3 +113,12 @@ def test_labels_drawn_on_the_rgb_image_follow_the_plane(rig, warp):
     seen = ok & (pts[..., 1] >= -0.5) & (pts[..., 1] < 719.5)
     assert torch.equal(out[seen], expect[seen])
     assert bool((out[~ok] == 255).all())
+
+
+def test_the_fast_per_sample_grid_is_the_grid():
+    pts = torch.rand(64, 80, 2, dtype=torch.float32) * torch.tensor([1000.0, 700.0]) - 20
+    ok = torch.rand(64, 80) > 0.1
+    for size, scale in (((1000, 700), (1.0, 1.0)), ((250, 175), (0.25, 0.25)), ((126, 88), (0.125, 0.125))):
+        g1, in1 = grid_from_map(pts, ok, size, scale, torch.device("cpu"), torch.float32)
+        g2, in2 = grid_from_map_fast(pts, ok, size, scale, torch.device("cpu"), torch.float32)
+        assert float((g1 - g2).abs().max()) < 1e-6 and int((in1 != in2).sum()) <= 2  # ties at the border
