@@ -168,8 +168,9 @@ def grid_from_map_fast(pts: torch.Tensor, ok: torch.Tensor, input_size: tuple[in
     a = torch.tensor([sx * gx, sy * gy], dtype=pts.dtype)
     b = torch.tensor([(0.5 * sx - 0.5) * gx - 1.0, (0.5 * sy - 0.5) * gy - 1.0], dtype=pts.dtype)
     grid = torch.addcmul(b, pts, a)
-    lim = torch.tensor([1.0 + 1e-6 * gx, 1.0 + 1e-6 * gy], dtype=pts.dtype)
-    inside = (grid.abs() <= lim).all(dim=-1)
+    gu, gv = grid[..., 0], grid[..., 1]
+    lu, lv = 1.0 + 1e-6 * gx, 1.0 + 1e-6 * gy
+    inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)
     return grid[None].to(device=device, dtype=dtype), (ok & inside).to(device)
 
 

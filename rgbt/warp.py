@@ -214,15 +214,10 @@ class RGBTWarp(torch.nn.Module):
             self._rays[("out", dtype)] = hit
         return hit[0], hit[1]
 
-    def _radial_ok(self, undist: torch.Tensor, ok: torch.Tensor, r_needed: float | None = None) -> torch.Tensor:
-        """``ok`` and finite and inside the RGB lens model's one-to-one radius (``_radial_limit``, cached).
-
-        With ``r_needed`` (a radius no point exceeds) a limit beyond it makes the per-point check unnecessary."""
+    def _radial_ok(self, undist: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        """``ok`` and finite and inside the RGB lens model's one-to-one radius (``_radial_limit``, cached)."""
         cam = self.calibration.rgb
         K = torch.as_tensor(cam.K, dtype=undist.dtype)
-        if r_needed is not None:
-            if self._limit(r_needed) > r_needed:
-                return ok & torch.isfinite(undist).all(dim=-1)
         r = torch.linalg.norm((undist - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)
         fin = ok & torch.isfinite(r)
         return fin & (r < self._limit(float(r[fin].max()) if fin.any() else 1.0))
@@ -264,51 +259,54 @@ class RGBTWarp(torch.nn.Module):
 
             H_inv64 = torch.as_tensor(np.linalg.inv(self.homography_for_plane(plane)))
             H_inv = H_inv64.to(f32)
-            z = affine(H_inv64[2])
-            undist = torch.stack([affine(H_inv64[0]) / z, affine(H_inv64[1]) / z], dim=1)
+            iz = affine(H_inv64[2]).reciprocal_()
+            undist = torch.stack([affine(H_inv64[0]).mul_(iz), affine(H_inv64[1]).mul_(iz)], dim=1)
+            finite = torch.isfinite(iz)
             K_inv = torch.linalg.inv(torch.as_tensor(self.calibration.thermal.K, dtype=torch.float64))
-            n = torch.as_tensor(plane.normal, dtype=torch.float64)
-            ray_z = affine(K_inv.T @ R[:, 2])  # (R^T ray)_z of each thermal ray
+            if ("ray_z",) not in self._rays:  # (R^T ray)_z of each thermal ray: the RGB depth per unit ray length
+                self._rays[("ray_z",)] = affine(K_inv.T @ R[:, 2])
+            ray_z = self._rays[("ray_z",)]
             t_z = float(t @ R[:, 2])
             if math.isfinite(plane.distance_m):  # both cameras must meet the plane in front of them
-                n_t = R @ n
-                lam = float(plane.distance_m + n_t @ t) / affine(K_inv.T @ n_t)
-                front = (lam > 0) & (lam * ray_z > t_z)
+                n_t = R @ torch.as_tensor(plane.normal, dtype=torch.float64)
+                d_t = float(plane.distance_m + n_t @ t)  # > 0: the plane in the thermal frame, n_t . X = d_t
+                den = affine(K_inv.T @ n_t)  # hit at lam = d_t / den along each ray: in front when den > 0
+                front = (den > 0) & (ray_z * d_t - den * t_z > 0)  # and the RGB depth lam ray_z - t_z > 0
             else:
                 front = ray_z > 0
-            hit = self._distort_coarse(undist, front, H_inv)
+            hit = self._distort_coarse(undist, front & finite, H_inv)
             while len(self._plane_maps) >= _MAX_CACHED_PLANES:
                 self._plane_maps.pop(next(iter(self._plane_maps)))
         self._plane_maps[key] = hit
         return hit
 
-    def _coarse_grid(self, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The coarse grid's output pixels (n, 3) homogeneous and the bilinear interpolation matrices from it to
-        every output row (Ht, hc) and column (Wt, wc), cached."""
+    def _coarse_grid(self, dtype: torch.dtype) -> torch.Tensor:
+        """Output pixels (hc * wc, 3) homogeneous of a grid every ``_COARSE`` pixels from (0, 0), covering the
+        output (its last row and column may lie beyond it), cached."""
         key = ("coarse", dtype)
         if key not in self._rays:
             w, h = self.output_size
             wc, hc = math.ceil((w - 1) / _COARSE) + 1, math.ceil((h - 1) / _COARSE) + 1
-
-            def interp(n: int, m: int) -> torch.Tensor:
-                x = torch.arange(n, dtype=torch.float64) * (m - 1) / (n - 1)
-                i0 = torch.clamp(torch.floor(x).long(), max=m - 2)
-                f = x - i0
-                A = torch.zeros(n, m, dtype=torch.float64)
-                A[torch.arange(n), i0] = 1 - f
-                A[torch.arange(n), i0 + 1] += f
-                return A.to(dtype)
-
-            yy, xx = torch.meshgrid(torch.linspace(0, h - 1, hc, dtype=torch.float64),
-                                    torch.linspace(0, w - 1, wc, dtype=torch.float64), indexing="ij")
+            yy, xx = torch.meshgrid(torch.arange(hc, dtype=torch.float64) * _COARSE,
+                                    torch.arange(wc, dtype=torch.float64) * _COARSE, indexing="ij")
             qc = torch.stack([xx.reshape(-1), yy.reshape(-1), torch.ones(hc * wc, dtype=torch.float64)], 1)
-            self._rays[key] = (qc.to(dtype), interp(h, hc), interp(w, wc))
+            self._rays[key] = qc.to(dtype)
         return self._rays[key]
+
+    def _upsample(self, a: torch.Tensor) -> torch.Tensor:
+        """Bilinear interpolation of values (hc, wc, k) on the coarse grid to every output pixel, (Ht * Wt, k)."""
+        w, h = self.output_size
+        hc, wc, k = a.shape
+        f = (torch.arange(_COARSE, dtype=a.dtype) / _COARSE)[:, None]
+        cols = torch.lerp(a[:, :-1, None], a[:, 1:, None], f).reshape(hc, (wc - 1) * _COARSE, k)[:, :w]
+        rows = torch.lerp(cols[:-1, None], cols[1:, None], f[:, :, None]).reshape((hc - 1) * _COARSE, w, k)
+        return rows[:h].reshape(-1, k)
 
     def _distort_coarse(self, undist: torch.Tensor, ok: torch.Tensor, H_inv: torch.Tensor
                         ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Distorted RGB pixels (Ht, Wt, 2) of undistorted ones (N, 2) and where they are seen: the lens
-        displacement on a coarse grid, interpolated (exact next to grid points the lens model does not cover)."""
+        """Distorted RGB pixels (Ht, Wt, 2) of undistorted ones (N, 2, finite where ``ok``) and where they are
+        seen: the lens displacement on a coarse grid, interpolated (exact next to grid points the lens model
+        does not cover)."""
         cam = self.calibration.rgb
         w, h = self.output_size
         c = torch.as_tensor(cam.K[:2, 2], dtype=undist.dtype)
@@ -316,8 +314,8 @@ class RGBTWarp(torch.nn.Module):
             ok = self._radial_ok(undist, ok)
             pts = distort_pixels(torch.where(ok[:, None], undist, c), cam)
             return pts.reshape(h, w, 2), (ok & torch.isfinite(pts).all(dim=-1)).reshape(h, w)
-        qc, Ay, Ax = self._coarse_grid(undist.dtype)
-        hc, wc = Ay.shape[1], Ax.shape[1]
+        qc = self._coarse_grid(undist.dtype)
+        hc, wc = math.ceil((h - 1) / _COARSE) + 1, math.ceil((w - 1) / _COARSE) + 1
         hom = qc @ H_inv.T
         uc = hom[:, :2] / hom[:, 2:]
         okc = self._radial_ok(uc, hom[:, 2].abs() > 1e-12)
@@ -326,18 +324,18 @@ class RGBTWarp(torch.nn.Module):
         # the radius over the whole output: the coarse one plus what a cell spans, generously
         K = torch.as_tensor(cam.K, dtype=undist.dtype)
         rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)
-        r_needed = float(rc[okc].max()) * 1.25 if bool(okc.all()) else None
-        ok = self._radial_ok(undist, ok, r_needed)
-        dc = torch.where(okc[:, None], dc, torch.zeros_like(dc)).T.reshape(2, hc, wc)
-        up = (Ay @ dc @ Ax.T).reshape(2, -1).T  # separable bilinear interpolation
-        pts = undist + up
-        if not bool(okc.all()):
-            near_bad = (Ay @ (~okc).to(undist.dtype).reshape(hc, wc) @ Ax.T).reshape(-1) > 1e-6
+        all_ok = bool(okc.all())
+        if not all_ok or self._limit(float(rc.max()) * 1.25) <= float(rc.max()) * 1.25:
+            ok = self._radial_ok(undist, ok)
+        dc = torch.where(okc[:, None], dc, torch.zeros_like(dc)).reshape(hc, wc, 2)
+        pts = undist + self._upsample(dc)
+        if not all_ok:
+            near_bad = self._upsample((~okc).to(undist.dtype).reshape(hc, wc, 1))[:, 0] > 1e-6
             exact = ok & near_bad
             if bool(exact.any()):
                 pts[exact] = distort_pixels(undist[exact], cam)
                 ok = ok & torch.isfinite(pts).all(dim=-1)
-        return pts.reshape(h, w, 2), ok.reshape(h, w)  # undist finite where ok, the displacement everywhere
+        return pts.reshape(h, w, 2), ok.reshape(h, w)
 
     def _depth_rays(self, size: tuple[int, int], scale: tuple[float, float]) -> torch.Tensor:
         """RGB rays (x, y, 1) through every pixel of a depth image of ``size`` at ``scale``, (Hd, Wd, 3)."""
