@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import torch
 import torch.nn.functional as F
 
@@ -50,13 +51,27 @@ class RegistrationScore:
 
 
 def _gaussian(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Gaussian smoothing of (1, 1, H, W), replicated borders (OpenCV's on CPU, separable convolutions else)."""
     if sigma <= 0:
         return x
+    if x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64):
+        a = cv2.GaussianBlur(x[0, 0].numpy(), (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+        return torch.from_numpy(a)[None, None]
     r = max(1, math.ceil(3 * sigma))
     k = torch.exp(-torch.arange(-r, r + 1, dtype=x.dtype, device=x.device) ** 2 / (2 * sigma * sigma))
     k = k / k.sum()
     x = F.conv2d(F.pad(x, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1))
     return F.conv2d(F.pad(x, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1))
+
+
+def _erode(v: torch.Tensor, r: int) -> torch.Tensor:
+    """Pixels of ``v`` (H, W) bool whose (2r+1)² window lies inside ``v`` (outside the image counts as not),
+    by counting the window's invalid pixels with an integral image."""
+    bad = F.pad((~v).to(torch.int32), (r + 1, r, r + 1, r), value=1)
+    S = bad.cumsum(0).cumsum(1)
+    k = 2 * r + 1
+    count = S[k:, k:] - S[:-k, k:] - S[k:, :-k] + S[:-k, :-k]
+    return count == 0
 
 
 def _tensors(img: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -109,18 +124,17 @@ class _Scorer:
     def integer_grid(self) -> torch.Tensor:
         """Scores at integer shifts (dx, dy) in [-R, R]², rows dy, columns dx: (2R+1, 2R+1) float64.
 
-        Both sums are correlations over the box, computed with FFTs (float64) over the box padded by R: a
-        shift within R never wraps around."""
+        Both sums are correlations over the box, computed with FFTs (in the images' dtype) over the box padded
+        by R: a shift within R never wraps around."""
         R = self.R
-        f64 = torch.float64
-        TA, QA = self._around(self.TA, R).to(f64), self._around(self.QA, R).to(f64)
+        TA, QA = self._around(self.TA, R), self._around(self.QA, R)
         size = tuple(_fft_size(n) for n in TA.shape[-2:])
 
         def corr(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-            bp = F.pad(b.to(f64), (R, R, R, R))
+            bp = F.pad(b, (R, R, R, R))
             c = torch.fft.irfft2(torch.fft.rfft2(a, s=size) * torch.conj(torch.fft.rfft2(bp, s=size)), s=size)
             c = c.sum(dim=0) if c.ndim == 3 else c
-            return torch.roll(c, shifts=(R, R), dims=(0, 1))[: 2 * R + 1, : 2 * R + 1]
+            return torch.roll(c, shifts=(R, R), dims=(0, 1))[: 2 * R + 1, : 2 * R + 1].to(torch.float64)
 
         num, den = corr(TA, self.TBm), corr(QA, self.m)
         out = num / torch.sqrt(den.clamp(min=1e-300) * self.nB)
@@ -164,9 +178,7 @@ def registration_score(image: torch.Tensor, valid: torch.Tensor | None = None, *
     v = torch.ones(h, w, dtype=torch.bool, device=x.device) if valid is None else valid.reshape(h, w).to(x.device)
     R = max(0, math.ceil(max_shift_px)) if search else 0
     shrink = R + 2 + math.ceil(3 * sigma_px)
-    vp = F.pad(v[None, None].to(x.dtype), (shrink,) * 4, value=0.0)  # outside the image is not valid
-    k = 2 * shrink + 1  # erosion by a square: two 1-D passes
-    mask = -F.max_pool2d(F.max_pool2d(-vp, (1, k), stride=1), (k, 1), stride=1)[0, 0] > 0.5
+    mask = _erode(v, shrink)
     n = int(mask.sum())
     if n == 0:
         return RegistrationScore(math.nan, (0.0, 0.0), math.nan, 0)
