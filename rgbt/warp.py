@@ -344,34 +344,37 @@ class RGBTWarp(torch.nn.Module):
             w, h = size
             uu, vv = np.meshgrid((np.arange(w) + 0.5) / scale[0] - 0.5, (np.arange(h) + 0.5) / scale[1] - 0.5)
             xy = self.calibration.rgb.undistort_points(np.stack([uu.ravel(), vv.ravel()], 1), to_normalized=True)
-            self._rays[key] = torch.from_numpy(np.concatenate([xy, np.ones((xy.shape[0], 1))], 1).reshape(h, w, 3))
+            rays = np.concatenate([xy, np.ones((xy.shape[0], 1))], 1).reshape(h, w, 3)
+            self._rays[key] = torch.from_numpy(rays.astype(np.float32))
         return self._rays[key]
 
     def _depth_map(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The RGB map of a depth image (metres, registered to ``depth_camera``), float64."""
+        """The RGB map of a depth image (metres, registered to ``depth_camera``); float32 like a plane's."""
         if depth.ndim != 2:
             raise GeometryError(f"a depth image must have shape (H, W), got {tuple(depth.shape)}")
-        R, t = self._extrinsics("per-pixel depth")
+        f32 = torch.float32
+        R, t = (x.to(f32) for x in self._extrinsics("per-pixel depth"))
         cam = self.camera(self.depth_camera)
         size = (depth.shape[1], depth.shape[0])
         try:
             sc = input_scale(size, cam.image_size)
         except WarpInputError as e:
             raise GeometryError(f"depth image: {e}") from None
-        s = torch.tensor(sc, dtype=torch.float64)
-        K_rgb = torch.as_tensor(self.calibration.rgb.K, dtype=torch.float64)
-        _, rays_t = self._out_rays()
+        s = torch.tensor(sc, dtype=f32)
+        depth = depth.to(f32)
+        K_rgb = torch.as_tensor(self.calibration.rgb.K, dtype=f32)
+        _, rays_t = self._out_rays(f32)
         if self.depth_camera == "rgb":
             def to_depth_px(X: torch.Tensor) -> torch.Tensor:
                 uv = (X / X[:, 2:].clamp(min=1e-9)) @ K_rgb.T
                 return (distort_pixels(uv[:, :2], self.calibration.rgb) + 0.5) * s - 0.5
 
-            K_t = torch.as_tensor(self.calibration.thermal.K, dtype=torch.float64)
-            X, ok = points_from_rgb_depth(depth, self._depth_rays(size, sc), rays_t, K_t, R, t, self.output_size,
-                                          to_depth_px, tolerance=self.depth_tolerance)
+            K_t = torch.as_tensor(self.calibration.thermal.K, dtype=f32)
+            X, ok = points_from_rgb_depth(depth, self._depth_rays(size, sc).to(f32), rays_t, K_t, R, t,
+                                          self.output_size, to_depth_px, tolerance=self.depth_tolerance)
         else:
             pts, lens_ok = self._base_maps()["thermal"]
-            z, has = sample_depth(depth, ((pts.reshape(-1, 2) + 0.5) * s - 0.5), self.depth_tolerance)
+            z, has = sample_depth(depth, ((pts.reshape(-1, 2).to(f32) + 0.5) * s - 0.5), self.depth_tolerance)
             if self._density is None:
                 self._density = self.source_density("rgb")
             X, ok = points_from_thermal_depth(z, has & lens_ok.reshape(-1), rays_t, K_rgb, R, t,
