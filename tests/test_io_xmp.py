@@ -126,3 +126,20 @@ def test_merged_takes_missing_values_from_the_other_file():
     m = a.merged(b)
     assert (m.relative_altitude_m, m.gimbal_pitch_deg, m.model) == (10.0, -60.0, "T")
     assert m.sources == ["rgb", "thermal"]
+
+
+def test_png_text_chunks_written_by_pillow(tmp_path):
+    from PIL import Image, PngImagePlugin
+
+    packet = dji_xmp_packet({"RelativeAltitude": 14.0, "GimbalPitchDegree": -70.0}).decode()
+    for zip_ in (False, True):
+        info = PngImagePlugin.PngInfo()
+        info.add_text("XML:com.adobe.xmp", packet, zip=zip_)  # tEXt, zTXt
+        f = tmp_path / f"p{int(zip_)}.png"
+        Image.fromarray(np.zeros((8, 8), np.uint8)).save(f, pnginfo=info)
+        md = read_drone_metadata(f, strict=True)
+        assert md.relative_altitude_m == pytest.approx(14.0) and md.gimbal_pitch_deg == pytest.approx(-70.0)
+    info = PngImagePlugin.PngInfo()
+    info.add_itxt("XML:com.adobe.xmp", packet, zip=True)  # compressed iTXt
+    Image.fromarray(np.zeros((8, 8), np.uint8)).save(tmp_path / "i.png", pnginfo=info)
+    assert read_drone_metadata(tmp_path / "i.png").relative_altitude_m == pytest.approx(14.0)

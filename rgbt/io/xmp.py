@@ -1,9 +1,9 @@
 """Per-image drone metadata from the XMP packet: DJI's ``drone-dji`` namespace, read without exiftool.
 
 Where the packet is found: a JPEG's APP1 segment that starts with ``http://ns.adobe.com/xap/1.0/`` (the
-segments are walked from the file without reading its scan data), a PNG's ``iTXt`` chunk with the keyword
-``XML:com.adobe.xmp``, and for any other file (TIFF, WebP) the first ``<x:xmpmeta`` ... ``</x:xmpmeta>`` in
-its first 4 MB.
+segments are walked from the file without reading its scan data), a PNG's ``iTXt`` (or ``tEXt`` / ``zTXt``)
+chunk with the keyword ``XML:com.adobe.xmp``; failing those, and for any other file (TIFF, WebP), the first
+``<x:xmpmeta`` ... ``</x:xmpmeta>`` in its first 4 MB.
 
 Safety: the packet is parsed with the standard library (``xml.etree.ElementTree``) only after every
 ``<!DOCTYPE`` and ``<!ENTITY`` declaration has been refused and its size checked (at most 1 MB). The XML
@@ -140,6 +140,23 @@ def _jpeg_packet(f: Any, n: int) -> bytes | None:
     return None
 
 
+def _png_text(kind: bytes, rest: bytes) -> bytes | None:
+    """The text of a PNG text chunk after its keyword (iTXt: flags, language, translated keyword first)."""
+    try:
+        if kind == b"tEXt":
+            return rest
+        if kind == b"zTXt":
+            return zlib.decompressobj().decompress(rest[1:], _MAX_PACKET)
+        if len(rest) < 2:
+            return None
+        parts = rest[2:].split(b"\x00", 2)  # language tag and translated keyword, NUL-terminated
+        if len(parts) < 3:
+            return None
+        return zlib.decompressobj().decompress(parts[2], _MAX_PACKET) if rest[0] == 1 else parts[2]
+    except zlib.error:
+        return None
+
+
 def _png_packet(f: Any, n: int) -> bytes | None:
     i = 8
     while i + 12 <= n:
@@ -148,16 +165,13 @@ def _png_packet(f: Any, n: int) -> bytes | None:
         if len(head) < 8:
             return None
         length, kind = struct.unpack(">I4s", head)
-        if kind == b"iTXt" and length <= _MAX_PACKET + 64:
+        if kind in (b"iTXt", b"tEXt", b"zTXt") and length <= _MAX_PACKET + 64:
             body = f.read(length)
             key, _, rest = body.partition(b"\x00")
-            if key == b"XML:com.adobe.xmp" and len(rest) >= 2:
-                compressed = rest[0] == 1
-                # language tag and translated keyword, each NUL-terminated, then the text
-                parts = rest[2:].split(b"\x00", 2)
-                if len(parts) == 3:
-                    text = parts[2]
-                    return zlib.decompressobj().decompress(text, _MAX_PACKET) if compressed else text
+            if key == b"XML:com.adobe.xmp":
+                text = _png_text(kind, rest)
+                if text is not None:
+                    return text
         if kind == b"IEND":
             return None
         i += 12 + length
@@ -176,10 +190,13 @@ def read_xmp_packet(path: str | Path) -> bytes | None:
             n = f.seek(0, 2)
             f.seek(0)
             magic = f.read(8)
+            found = None
             if magic[:3] == b"\xff\xd8\xff":
-                return _jpeg_packet(f, n)
-            if magic == b"\x89PNG\r\n\x1a\n":
-                return _png_packet(f, n)
+                found = _jpeg_packet(f, n)
+            elif magic == b"\x89PNG\r\n\x1a\n":
+                found = _png_packet(f, n)
+            if found is not None:
+                return found
             f.seek(0)
             data = f.read(_SCAN_BYTES)
     except OSError as e:
