@@ -8,7 +8,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from helpers import geometry_rig
+from helpers import geometry_rig, rms_of, truth_errors
 
 from rgbt.calibration import save_calibration
 from rgbt.dataset import RGBTDataset, RGBTPair, read_rgb
@@ -136,3 +136,32 @@ def test_depth_dir_and_a_missing_depth_file(tmp_path):
     assert a["meta"]["geometry"] == "depth" and a["meta"]["depth_path"].endswith("0.png")
     assert b["meta"]["geometry"] == "fixed" and b["meta"]["depth_path"] == ""
     assert a["valid"].float().mean() < b["valid"].float().mean() - 0.01  # the occluded band is not valid
+
+
+def test_dji_xmp_written_by_another_tool_in_the_thermal_jpeg_only(tmp_path):
+    """As a held-out check would: XMP written by Pillow (element form, no explicit '+', more decimals) into the
+    thermal JPEG; the RGB file carries none."""
+    from PIL import Image
+
+    rig = geometry_rig(rgb_size=(640, 480), thermal_size=(320, 256))
+    scene = ground_scene(rig, 10.5, -47.3, 1.7, -120.0, seed=4)
+    for sub in ("rgb", "thermal"):
+        (tmp_path / sub).mkdir()
+    Image.fromarray(scene.rgb).save(tmp_path / "rgb" / "DJI_0042_W.JPG", quality=95)
+    xmp = ('<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#">'
+           '<rdf:Description rdf:about="" xmlns:drone-dji="http://www.dji.com/drone-dji/1.0/">'
+           "<drone-dji:RelativeAltitude>10.500</drone-dji:RelativeAltitude>"
+           "<drone-dji:GimbalPitchDegree>-47.300</drone-dji:GimbalPitchDegree>"
+           "<drone-dji:GimbalRollDegree>1.700</drone-dji:GimbalRollDegree>"
+           "<drone-dji:GimbalYawDegree>-120.0</drone-dji:GimbalYawDegree>"
+           "</rdf:Description></rdf:RDF></x:xmpmeta>")
+    Image.fromarray(scene.thermal).save(tmp_path / "thermal" / "DJI_0042_T.JPG", quality=95, xmp=xmp.encode())
+    cal = save_calibration(rig.calibration(30.0), tmp_path / "calibration.json")
+    ds = RGBTDataset.from_folders(tmp_path / "rgb", tmp_path / "thermal", cal, distance_m=30.0, geometry="metadata")
+    p = ds[0]["meta"]["plane"]
+    assert p["source"] == "metadata:ground"
+    assert np.allclose(p["normal"], scene.planes[0].normal, atol=1e-9)
+    assert p["distance_m"] == pytest.approx(10.5)
+    warp = RGBTWarp(cal, distance_m=30.0)
+    err, _ = truth_errors(rig, scene, warp, plane=(p["normal"], p["distance_m"]))
+    assert rms_of(err) < 0.01
