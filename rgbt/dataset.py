@@ -269,7 +269,8 @@ class RGBTDataset(torch.utils.data.Dataset):
         ``inf`` for infinity), ``calibration_hash`` (``RigCalibration.geometry_hash()``),
         ``thermal_range`` (lo, hi), ``thermal_dtype``, ``thermal_source`` (``rgbt.io.read_thermal``'s
         source: grey, palette, dji_rjpeg, ...), ``rgb_reduction`` (DCT scale 1/n used),
-        ``index``. All values collate with the default ``DataLoader`` collate.
+        ``index``; ``plane``, ``geometry``, ``plane_note`` (and ``depth_path``, ``registration``: see
+        ``geometry`` / ``score`` below). All values collate with the default ``DataLoader`` collate.
 
     (H, W) is the thermal calibration's image size. ``transforms`` (a callable on the sample dict) is
     applied last. The dataset holds no open files and builds its sampling grids lazily per process,

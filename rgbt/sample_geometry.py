@@ -17,7 +17,8 @@ lists this process's. With depth, pixels without depth are not valid and the pla
 depth file is missing falls back to its plane, the same way.
 
 Meta keys (every sample, so batches collate): ``geometry`` (``"fixed"``, ``"plane"`` or ``"depth"``), ``plane``
-(``{"normal": [3], "distance_m": d, "source": s}``), ``plane_note``; ``depth_path`` when depth is in use.
+(``{"normal": [3], "distance_m": d, "source": s}``, RGB frame, ``n · X = d``), ``plane_note``; ``depth_path`` when
+depth is in use. With a plane, ``meta["distance_m"]`` is its ``d`` (the perpendicular distance from the RGB camera).
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 from helpers import geometry_rig, rms_of, truth_errors
+from PIL import Image
 
 from rgbt.calibration import save_calibration
 from rgbt.dataset import RGBTDataset, RGBTPair, read_rgb
@@ -141,8 +142,6 @@ def test_depth_dir_and_a_missing_depth_file(tmp_path):
 def test_dji_xmp_written_by_another_tool_in_the_thermal_jpeg_only(tmp_path):
     """As a held-out check would: XMP written by Pillow (element form, no explicit '+', more decimals) into the
     thermal JPEG; the RGB file carries none."""
-    from PIL import Image
-
     rig = geometry_rig(rgb_size=(640, 480), thermal_size=(320, 256))
     scene = ground_scene(rig, 10.5, -47.3, 1.7, -120.0, seed=4)
     for sub in ("rgb", "thermal"):

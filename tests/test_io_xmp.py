@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 from helpers import jpeg_bytes, realdata_path
+from PIL import Image, PngImagePlugin
 
 from rgbt.errors import XmpError
 from rgbt.io.xmp import (
@@ -129,8 +130,6 @@ def test_merged_takes_missing_values_from_the_other_file():
 
 
 def test_png_text_chunks_written_by_pillow(tmp_path):
-    from PIL import Image, PngImagePlugin
-
     packet = dji_xmp_packet({"RelativeAltitude": 14.0, "GimbalPitchDegree": -70.0}).decode()
     for zip_ in (False, True):
         info = PngImagePlugin.PngInfo()
