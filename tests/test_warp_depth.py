@@ -56,6 +56,18 @@ def test_depth_registered_to_the_rgb_camera(rig, scene, warp):
     assert not (ok.numpy() & ~truth).sum() > 0.001 * truth.size  # never claims what the RGB camera cannot see
 
 
+def test_a_default_depth_and_plane_given_to_the_warp(rig, scene, warp, tmp_path):
+    f = tmp_path / "d.png"
+    cv2.imwrite(str(f), scene.depth_mm)
+    own = RGBTWarp(rig.calibration(30.0), distance_m=30.0, depth=f)
+    a, ok_a = own.rgb_sample_points()
+    b, ok_b = warp.rgb_sample_points(depth=scene.depth_mm)
+    assert torch.equal(ok_a, ok_b) and torch.equal(a, b)
+    p = Plane((0, 0.3, 0.95), 6.0)
+    c, _ = RGBTWarp(rig.calibration(30.0), plane=p).rgb_sample_points()
+    assert torch.equal(c, warp.rgb_sample_points(plane=p)[0])
+
+
 def test_depth_at_half_resolution_and_in_metres(rig, scene, warp):
     half = cv2.resize(scene.depth_mm, (320, 240), interpolation=cv2.INTER_NEAREST)
     err, _ = truth_errors(rig, scene, warp, depth=half)
