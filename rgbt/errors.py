@@ -149,3 +149,15 @@ class CalibrationQualityError(RgbtError, ValueError):
 
 # ---- errors added by the ray/layouts work (keep this block separate) ----
 # (none: the Ray engine, the layouts and the URL checks raise ExportError / ShardError / MissingDependencyError)
+
+
+# ---- errors added by the geometry work (keep this block separate) ----
+__all__ += ["XmpError", "GeometryError"]
+
+
+class XmpError(RgbtError, ValueError):
+    """An image's XMP packet is refused (a DOCTYPE/ENTITY declaration, over 1 MB) or is not XML. Names the file."""
+
+
+class GeometryError(RgbtError, ValueError):
+    """A per-sample plane or depth image that cannot be used (bad normal, depth image of the wrong size)."""
