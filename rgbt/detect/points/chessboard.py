@@ -16,9 +16,10 @@ from rgbt.board import Board
 from rgbt.board.layout import hidden_mask, pattern_grid_shape, pattern_keypoint_positions, pattern_valid_keys
 from rgbt.board.symmetry import D4
 from rgbt.detect.explain import image_quality, quality_words
-from rgbt.detect.points.grid import SUBPIX, corners_present, grow_grids, noise_level
+from rgbt.detect.points.grid import corners_present, grow_grids, noise_level
 from rgbt.detect.points.labels import orient_labels, pose_frame
 from rgbt.detect.points.result import PatternResult, as_u8, empty_result, pattern_result
+from rgbt.detect.points.saddle import refine_saddles
 from rgbt.utils import bilinear
 
 __all__ = ["find_chessboard"]
@@ -137,13 +138,13 @@ def _place(board: Board, lat: np.ndarray, pts: np.ndarray,
     return keys, keep, info, ""
 
 
-def _final_subpix(gray: np.ndarray, pts: np.ndarray, spacing: float) -> np.ndarray:
-    win = int(max(2, min(12, round(0.3 * spacing))))
-    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 0.7)
-    ref = cv2.cornerSubPix(g, pts.reshape(-1, 1, 2).astype(np.float32), (win, win), (-1, -1),
-                           SUBPIX).reshape(-1, 2).astype(np.float64)
-    moved = np.linalg.norm(ref - pts, axis=1)
-    return np.where((moved < 0.25 * spacing)[:, None], ref, pts)
+def _final_subpix(gray: np.ndarray, keys: np.ndarray, pts: np.ndarray, n_c: int) -> tuple[np.ndarray, np.ndarray,
+                                                                                     dict[str, Any]]:
+    """The last accuracy step (``rgbt.detect.points.saddle``): each corner refined on its saddle point with a
+    window inside its own four squares, checked, re-fitted or dropped. Returns keys, points, info."""
+    rc = np.stack(np.divmod(np.asarray(keys, np.int64), n_c), axis=1)
+    fit = refine_saddles(gray, rc, pts)
+    return np.asarray(keys)[fit.keep], fit.points[fit.keep], fit.info
 
 
 def _min_spacing(keys: np.ndarray, pts: np.ndarray, n_c: int) -> float:
@@ -214,8 +215,10 @@ def _local_contrast(gray: np.ndarray) -> np.ndarray:
 _SB_MAX_PX = 2000  # SB runs at most at this size (seconds per 12 MP frame otherwise); corners are refined at full size
 
 
-def _chessboard_sb(gray: np.ndarray, board: Board, info: dict[str, Any]) -> PatternResult | str | None:
-    """A complete board through SB: the result, a reason string (board larger than the file says), or None."""
+def _chessboard_sb(gray: np.ndarray, board: Board, info: dict[str, Any],
+                   original: np.ndarray) -> PatternResult | str | None:
+    """A complete board through SB: the result, a reason string (board larger than the file says), or None.
+    SB reads ``gray`` (the image as given or its contrast-equalised copy); corners are refined in ``original``."""
     n_r, n_c = board.rows, board.cols
     h, w = gray.shape
     scale = min(1.0, _SB_MAX_PX / max(h, w))
@@ -234,12 +237,13 @@ def _chessboard_sb(gray: np.ndarray, board: Board, info: dict[str, Any]) -> Patt
     if keys is None:
         return None
     # SB's own sub-pixel step leaves ~0.1 px; a saddle refinement does better (tests).
-    pts = _final_subpix(gray, pts, _min_spacing(keys, pts, n_c))
+    keys, pts, sinfo = _final_subpix(original, keys, pts, n_c)
     return pattern_result(keys, pts, (w, h), "", {**info, "method": "sb", "partial": False, "scale": round(scale, 4),
-                                                  **oinfo})
+                                                  **oinfo, "saddle": sinfo})
 
 
-def _chessboard_grid(gray: np.ndarray, board: Board, info: dict[str, Any], min_points: int) -> PatternResult:
+def _chessboard_grid(gray: np.ndarray, board: Board, info: dict[str, Any], min_points: int,
+                     original: np.ndarray) -> PatternResult:
     h, w = gray.shape
     n_c = board.cols
     n_valid = len(pattern_valid_keys(board))
@@ -267,8 +271,11 @@ def _chessboard_grid(gray: np.ndarray, board: Board, info: dict[str, Any], min_p
         return empty_result((w, h), why, info)
     pts = pts[keep]
     spacing = _min_spacing(keys, pts, n_c)
-    pts = _final_subpix(gray, pts, spacing)
-    info.update(pinfo, partial=len(keys) < n_valid, spacing_px=round(spacing, 2))
+    keys, pts, sinfo = _final_subpix(original, keys, pts, n_c)
+    if len(keys) < min_points:
+        return empty_result((w, h), f"only {len(keys)} corners of the {n_c} x {board.rows} board sit on a clean "
+                            f"saddle point (need {min_points})", info)
+    info.update(pinfo, partial=len(keys) < n_valid, spacing_px=round(spacing, 2), saddle=sinfo)
     if spacing < 5:
         info["warning"] = f"squares are only ~{spacing:.1f} px: corners are imprecise (too small)"
     return pattern_result(keys, pts, (w, h), "", info)
@@ -305,7 +312,7 @@ def find_chessboard(gray: np.ndarray, board: Board, *, allow_partial: bool = Tru
     larger = ""
     if not board.hidden_squares:
         for name, img in variants():
-            got = _chessboard_sb(img, board, {**info, "contrast": name})
+            got = _chessboard_sb(img, board, {**info, "contrast": name}, gray)
             if isinstance(got, PatternResult):
                 return got
             if isinstance(got, str):
@@ -317,7 +324,7 @@ def find_chessboard(gray: np.ndarray, board: Board, *, allow_partial: bool = Tru
         return empty_result((w, h), f"no complete {n_c} x {n_r} chessboard found" + (f" ({q})" if q else ""), info)
     best: PatternResult | None = None
     for name, img in variants():
-        res = _chessboard_grid(img, board, {**info, "contrast": name}, min_points)
+        res = _chessboard_grid(img, board, {**info, "contrast": name}, min_points, gray)
         if best is None or len(res) > len(best):
             best = res
         if len(best) >= n_valid:

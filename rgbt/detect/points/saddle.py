@@ -1,0 +1,313 @@
+"""The last accuracy step for chessboard corners: every corner on its saddle point, or dropped.
+
+A checkerboard X-corner is where two straight edges cross; around it the image is point-symmetric
+(``I(p + x) = I(p - x)``) as far as the four squares meeting there reach, whatever the blur. Beyond them
+(the board's edge, a thin white margin, a dark background, clutter, the image border) it is not, and a
+refinement window that reaches that far locks onto the wrong structure: a window sized from the *median*
+square of a tilted board spans the foreshortened outer squares and drags a whole outer column onto the
+board's edge. So here every window comes from the corner's *own* four squares (a homography over its
+lattice neighbours, extrapolated one square beyond the outermost corners) and stays inside them, and each
+refined corner is checked:
+
+* the saddle's shape: the four squares around it alternate, two opposite dark and two opposite bright,
+  with a contrast well above the image noise;
+* the symmetric fit: the point-symmetry residual (relative to that contrast) is small, and the
+  symmetric estimate of the corner (a Gauss-Newton fit of ``I(p + x) - I(p - x) = 0`` over the window)
+  agrees with the gradient estimate (``cv2.cornerSubPix``) within what the noise allows;
+* the lattice: the corner is where its neighbours predict it (a leave-one-out homography), within a
+  fraction of the local square.
+
+A corner failing a check is re-fitted from its lattice prediction with a window half as large; if it
+still fails, it is dropped rather than reported. Thresholds scale with the local square size and the
+local contrast and noise; none is tuned to a data set. Pixel convention: OpenCV's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from rgbt.detect.points.grid import SUBPIX, noise_level
+from rgbt.utils import bilinear
+
+__all__ = ["SaddleFit", "local_frames", "refine_saddles", "saddle_check", "symmetric_fit"]
+
+_MAX_WIN = 12  # cornerSubPix half-window cap (px): beyond this, more pixels add distortion, not precision
+_WIN_FRACTION = 0.5  # window half-size / distance from the corner to the edge of its four squares
+_PRE_BLUR = 0.7  # the smoothing both fits see (as the rest of the chessboard finder)
+
+# Offsets of the symmetric fit on the unit square, half-plane only (x and -x give one residual).
+_G = np.linspace(-1.0, 1.0, 11)
+_UX, _UY = np.meshgrid(_G, _G)
+_HALF = (_UY > 0) | ((_UY == 0) & (_UX > 0))
+_OFFS = np.stack([_UX[_HALF], _UY[_HALF]], 1)  # (60, 2)
+_OFF_W = np.exp(-0.5 * (_OFFS**2).sum(1) / 0.5**2)
+
+
+@dataclass
+class Frames:
+    """Local geometry of each corner: lattice-to-image homographies, the leave-one-out prediction,
+    the local square size and the room its refinement window has."""
+
+    H: np.ndarray  # (N, 3, 3) lattice (col, row) -> image, fitted over the corner's neighbours
+    predicted: np.ndarray  # (N, 2) where the neighbours put the corner (nan where they cannot)
+    square: np.ndarray  # (N,) local square size, px (shortest lattice step at the corner)
+    room: np.ndarray  # (N,) half-size of the largest axis-aligned box centred on the corner inside its
+    # four squares and the image, px
+    quad: np.ndarray  # (N, 4, 2) the outline of the corner's four squares (nan where unknown)
+
+
+@dataclass
+class SaddleFit:
+    """The verdict on each corner: refined points, which are kept, and the evidence."""
+
+    points: np.ndarray  # (N, 2)
+    keep: np.ndarray  # (N,) bool
+    refitted: np.ndarray  # (N,) bool: failed the first check, passed after the re-fit
+    moved: np.ndarray  # (N,) px the corner moved from its input position
+    info: dict[str, Any]
+
+
+def _homography(L: np.ndarray, X: np.ndarray) -> np.ndarray | None:
+    if len(L) < 4 or len(set(L[:, 0].tolist())) < 2 or len(set(L[:, 1].tolist())) < 2:
+        return None
+    method = cv2.LMEDS if len(L) >= 8 else 0
+    H, _ = cv2.findHomography(L.astype(np.float64), X.astype(np.float64), method)
+    if H is None or not np.isfinite(H).all() or abs(H[2, 2]) < 1e-12:
+        return None
+    return H / H[2, 2]
+
+
+def _apply(H: np.ndarray, q: np.ndarray) -> np.ndarray:
+    p = np.concatenate([q, np.ones((len(q), 1))], 1) @ H.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return p[:, :2] / p[:, 2:3]
+
+
+def _box_room(p: np.ndarray, quad: np.ndarray) -> float:
+    """Half-size of the largest axis-aligned square centred on ``p`` inside the convex quad (4, 2)."""
+    room = math.inf
+    ctr = quad.mean(0)
+    for a, b in zip(quad, np.roll(quad, -1, axis=0), strict=True):
+        e = b - a
+        n = np.array([e[1], -e[0]])
+        ln = float(np.linalg.norm(n))
+        if ln < 1e-9:
+            return 0.0
+        n /= ln
+        if (ctr - a) @ n > 0:
+            n = -n  # outward
+        d = -float((p - a) @ n)  # distance inside
+        room = min(room, d / (abs(n[0]) + abs(n[1])))
+    return max(room, 0.0)
+
+
+def local_frames(rc: np.ndarray, pts: np.ndarray, image_size: tuple[int, int]) -> Frames:
+    """Per-corner local homographies (lattice (col, row) -> image) and window room.
+
+    Args:
+        rc: (N, 2) integer lattice positions (row, col) of the corners.
+        pts: (N, 2) their image positions.
+        image_size: (w, h).
+    """
+    n = len(pts)
+    L = np.stack([rc[:, 1], rc[:, 0]], 1).astype(np.float64)  # (col, row) like image (x, y)
+    H_all = _homography(L, pts)
+    Hs = np.zeros((n, 3, 3))
+    pred = np.full((n, 2), np.nan)
+    square = np.zeros(n)
+    room = np.zeros(n)
+    quads = np.full((n, 4, 2), np.nan)
+    cheb = np.abs(L[:, None, :] - L[None, :, :]).max(2)
+    for i in range(n):
+        H = None
+        for rad in (2, 3, 5):
+            near = (cheb[i] <= rad) & (cheb[i] > 0)
+            H = _homography(L[near], pts[near])
+            if H is not None and near.sum() >= 6:
+                break
+        if H is None:
+            H = H_all
+        if H is None:
+            continue
+        Hs[i] = H
+        pred[i] = _apply(H, L[i : i + 1])[0]
+        c, r = L[i]
+        steps = _apply(H, np.array([[c - 1, r], [c + 1, r], [c, r - 1], [c, r + 1], [c, r]]))
+        square[i] = float(np.linalg.norm(steps[:4] - steps[4], axis=1).min())
+        quad = _apply(H, np.array([[c - 1, r - 1], [c + 1, r - 1], [c + 1, r + 1], [c - 1, r + 1]]))
+        if np.isfinite(quad).all():
+            quads[i] = quad
+            room[i] = _room(pts[i], quad, image_size)
+    return Frames(Hs, pred, square, room, quads)
+
+
+def _room(p: np.ndarray, quad: np.ndarray, image_size: tuple[int, int]) -> float:
+    """Room for a window at ``p``: inside the corner's four squares (``quad``) and the image."""
+    w, h = image_size
+    if not (np.isfinite(p).all() and np.isfinite(quad).all()):
+        return 0.0
+    return max(0.0, min(_box_room(p, quad), p[0] - 1, p[1] - 1, w - 2 - p[0], h - 2 - p[1]))
+
+
+def _windows(room: np.ndarray, square: np.ndarray) -> np.ndarray:
+    """cornerSubPix half-windows (px, int): inside the corner's four squares, at most ~0.3 of a square."""
+    win = np.minimum(_WIN_FRACTION * room, 0.3 * square)
+    return np.clip(np.floor(win), 0, _MAX_WIN).astype(np.int64)
+
+
+def _subpix(img: np.ndarray, pts: np.ndarray, win: np.ndarray) -> np.ndarray:
+    """cornerSubPix with a window of its own per corner (grouped by size); win < 2 leaves the point."""
+    out = pts.astype(np.float64).copy()
+    for wv in np.unique(win):
+        if wv < 2:
+            continue
+        sel = win == wv
+        ref = cv2.cornerSubPix(img, pts[sel].reshape(-1, 1, 2).astype(np.float32), (int(wv), int(wv)), (-1, -1),
+                               SUBPIX)
+        out[sel] = ref.reshape(-1, 2)
+    return out
+
+
+def symmetric_fit(img: np.ndarray, gx: np.ndarray, gy: np.ndarray, pts: np.ndarray, win: np.ndarray,
+                  iters: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Point-symmetric centres: Gauss-Newton on ``sum w (I(p + x) - I(p - x))^2`` over a square window.
+
+    Args:
+        img, gx, gy: (H, W) smoothed image and its x / y derivatives.
+        pts: (N, 2) start points; win: (N,) window half-sizes in px.
+
+    Returns:
+        (N, 2) fitted centres, (N,) RMS residual (grey levels), (N,) positional sigma (px) from the fit.
+    """
+    p = pts.astype(np.float64).copy()
+    s = win.astype(np.float64)[:, None, None]
+    off = _OFFS[None] * s  # (N, K, 2)
+    wts = _OFF_W[None]
+    sig = np.full(len(p), np.inf)
+    res = np.full(len(p), np.inf)
+    for _ in range(iters):
+        a, b = p[:, None] + off, p[:, None] - off
+        r = bilinear(img, a[..., 0], a[..., 1]) - bilinear(img, b[..., 0], b[..., 1])
+        jx = bilinear(gx, a[..., 0], a[..., 1]) - bilinear(gx, b[..., 0], b[..., 1])
+        jy = bilinear(gy, a[..., 0], a[..., 1]) - bilinear(gy, b[..., 0], b[..., 1])
+        A = np.stack([np.stack([(wts * jx * jx).sum(1), (wts * jx * jy).sum(1)], 1),
+                      np.stack([(wts * jx * jy).sum(1), (wts * jy * jy).sum(1)], 1)], 1)  # (N, 2, 2)
+        g = np.stack([(wts * jx * r).sum(1), (wts * jy * r).sum(1)], 1)
+        det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] ** 2
+        ok = det > 1e-12 * np.maximum(A[:, 0, 0] * A[:, 1, 1], 1e-30)
+        inv = np.zeros_like(A)
+        inv[ok, 0, 0] = A[ok, 1, 1] / det[ok]
+        inv[ok, 1, 1] = A[ok, 0, 0] / det[ok]
+        inv[ok, 0, 1] = inv[ok, 1, 0] = -A[ok, 0, 1] / det[ok]
+        step = -np.einsum("nij,nj->ni", inv, g)
+        step = np.clip(step, -0.5 * s[:, 0], 0.5 * s[:, 0])  # small steps: stay in the basin
+        p = p + np.where(ok[:, None], step, 0.0)
+        wsum = wts.sum()
+        res = np.sqrt((wts * r * r).sum(1) / wsum)
+        sig = np.where(ok, np.sqrt(np.maximum(res**2 * wsum, 1e-12) * (inv[:, 0, 0] + inv[:, 1, 1]) / wsum), np.inf)
+        if np.abs(step).max(initial=0.0) < 1e-3:
+            break
+    return p, res, sig
+
+
+def saddle_check(img: np.ndarray, H: np.ndarray, pts: np.ndarray, L: np.ndarray, noise: float) -> tuple[np.ndarray,
+                                                                                                           np.ndarray]:
+    """The saddle's shape: the four squares at the corner alternate (two opposite dark, two opposite bright).
+
+    Each square is sampled at 9 points around its centre (the local homography, re-anchored on the
+    refined corner). Returns (ok (N,), contrast (N,): bright pair mean minus dark pair mean, >= 0).
+    """
+    n = len(pts)
+    ok = np.zeros(n, bool)
+    contrast = np.zeros(n)
+    g = np.array([-0.2, 0.0, 0.2])
+    sub = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    quads = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    for i in range(n):
+        if not np.isfinite(H[i]).all() or abs(H[i, 2, 2]) < 1e-12:
+            continue
+        shift = pts[i] - _apply(H[i], L[i : i + 1])[0]
+        q = (L[i][None, None] + quads[:, None] + sub[None]).reshape(-1, 2)
+        uv = _apply(H[i], q) + shift
+        if not np.isfinite(uv).all():
+            continue
+        v = bilinear(img, uv[:, 0], uv[:, 1]).reshape(4, -1)
+        m = np.median(v, axis=1)
+        spread = np.percentile(v, 90, axis=1) - np.percentile(v, 10, axis=1)
+        a, b = m[[0, 2]], m[[1, 3]]
+        c = abs(a.mean() - b.mean())
+        lo, hi = (a, b) if a.mean() < b.mean() else (b, a)
+        # opposite squares alike, neighbouring ones apart: the dark pair entirely below the bright pair
+        sep = hi.min() - lo.max()
+        contrast[i] = c
+        ok[i] = bool(sep > 0.5 * c and c > max(8.0 * noise, 3.0) and (spread < 0.6 * c).all()
+                     and abs(a[0] - a[1]) < 0.35 * c and abs(b[0] - b[1]) < 0.35 * c)
+    return ok, contrast
+
+
+
+def _fit(img: np.ndarray, grads: tuple[np.ndarray, np.ndarray], fr: Frames, L: np.ndarray, idx: np.ndarray,
+         start: np.ndarray, noise: float, image_size: tuple[int, int], shrink: float = 1.0) -> tuple[np.ndarray,
+                                                                                                  np.ndarray]:
+    """Refine corners ``idx`` from ``start`` (gradient fit, then the symmetric fit) and judge them.
+
+    Returns the fitted points (M, 2) and whether each passed every check (M,).
+    """
+    sq = fr.square[idx]
+    room = np.array([_room(p, q, image_size) for p, q in zip(start, fr.quad[idx], strict=True)])
+    win = _windows(shrink * room, shrink * sq)
+    p = _subpix(img, start, win)
+    psym, _res, sig = symmetric_fit(img, grads[0], grads[1], p, np.maximum(win, 2))
+    shape_ok, _contrast = saddle_check(img, fr.H[idx], psym, L[idx], noise)
+    pred = fr.predicted[idx]
+    off = np.where(np.isfinite(pred).all(1), np.linalg.norm(psym - pred, axis=1), np.inf)
+    moved = np.linalg.norm(psym - start, axis=1)
+    ok = (shape_ok & (win >= 2) & np.isfinite(psym).all(1) & (off < 0.25 * sq) & (moved < 0.25 * sq)
+          & (sig < np.maximum(0.1, 0.02 * sq)))
+    return psym, ok
+
+
+def refine_saddles(gray: np.ndarray, rc: np.ndarray, pts: np.ndarray) -> SaddleFit:
+    """Every chessboard corner on its saddle point, or dropped (the module docstring's checks).
+
+    Args:
+        gray: (H, W) image the corners are in (any dtype; the original image, not a contrast-stretched copy,
+            so no local normalisation shifts a saddle near the board's edge).
+        rc: (N, 2) integer lattice positions (row, col) of the corners (board corner indices).
+        pts: (N, 2) first positions (SB's, or the grid grower's), OpenCV pixel convention.
+
+    Returns:
+        :class:`SaddleFit`: refined points (N, 2) (the input point where a corner is dropped), the kept
+        mask, which were re-fitted from their lattice prediction, how far each moved, and counts in ``info``.
+    """
+    pts = np.asarray(pts, np.float64).reshape(-1, 2)
+    rc = np.asarray(rc, np.int64).reshape(-1, 2)
+    n = len(pts)
+    h, w = gray.shape[:2]
+    if n == 0:
+        return SaddleFit(pts, np.zeros(0, bool), np.zeros(0, bool), np.zeros(0), {"dropped": 0, "refitted": 0})
+    img = cv2.GaussianBlur(np.asarray(gray, np.float32), (0, 0), _PRE_BLUR)
+    grads = (cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3) / 8.0, cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3) / 8.0)
+    noise = noise_level(np.asarray(gray, np.float32))
+    fr = local_frames(rc, pts, (w, h))
+    L = np.stack([rc[:, 1], rc[:, 0]], 1).astype(np.float64)
+    idx = np.arange(n)
+    out, keep = _fit(img, grads, fr, L, idx, pts, noise, (w, h))
+    refitted = np.zeros(n, bool)
+    bad = np.flatnonzero(~keep & np.isfinite(fr.predicted).all(1))
+    if len(bad):
+        # a second chance from where the neighbours put the corner, with a window half as large
+        p2, ok2 = _fit(img, grads, fr, L, bad, fr.predicted[bad], noise, (w, h), shrink=0.5)
+        out[bad[ok2]] = p2[ok2]
+        keep[bad[ok2]] = True
+        refitted[bad[ok2]] = True
+    out = np.where(keep[:, None], out, pts)
+    moved = np.linalg.norm(out - pts, axis=1)
+    info = {"dropped": int((~keep).sum()), "refitted": int(refitted.sum()),
+            "moved_px_max": round(float(moved[keep].max(initial=0.0)), 3)}
+    return SaddleFit(out, keep, refitted, moved, info)
