@@ -155,18 +155,18 @@ def _room(p: np.ndarray, quad: np.ndarray, image_size: tuple[int, int]) -> float
 
 
 def _windows(room: np.ndarray, square: np.ndarray) -> np.ndarray:
-    """cornerSubPix half-windows (px, int): inside the corner's four squares, at most ~0.3 of a square."""
-    win = np.minimum(_WIN_FRACTION * room, 0.3 * square)
-    return np.clip(np.floor(win), 0, _MAX_WIN).astype(np.int64)
+    """Window half-sizes (px, float): inside the corner's four squares, at most ~0.3 of a square, <= 12 px."""
+    return np.clip(np.minimum(_WIN_FRACTION * room, 0.3 * square), 0.0, _MAX_WIN)
 
 
 def _subpix(img: np.ndarray, pts: np.ndarray, win: np.ndarray) -> np.ndarray:
-    """cornerSubPix with a window of its own per corner (grouped by size); win < 2 leaves the point."""
+    """cornerSubPix with a window of its own per corner (grouped by whole pixels); win < 1 leaves the point."""
     out = pts.astype(np.float64).copy()
-    for wv in np.unique(win):
-        if wv < 2:
+    wi = np.floor(win).astype(np.int64)
+    for wv in np.unique(wi):
+        if wv < 1:
             continue
-        sel = win == wv
+        sel = wi == wv
         ref = cv2.cornerSubPix(img, pts[sel].reshape(-1, 1, 2).astype(np.float32), (int(wv), int(wv)), (-1, -1),
                                SUBPIX)
         out[sel] = ref.reshape(-1, 2)
@@ -175,7 +175,11 @@ def _subpix(img: np.ndarray, pts: np.ndarray, win: np.ndarray) -> np.ndarray:
 
 def symmetric_fit(img: np.ndarray, gx: np.ndarray, gy: np.ndarray, pts: np.ndarray, win: np.ndarray,
                   iters: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Point-symmetric centres: Gauss-Newton on ``sum w (I(p + x) - I(p - x))^2`` over a square window.
+    """Point-symmetric centres: Gauss-Newton on ``sum w (I(p + x) - I(p - x) - 2 g.x)^2`` over a square window.
+
+    The symmetric difference cancels every even intensity term around the corner (offset, a hot spot's
+    curvature); the fitted ramp ``g`` takes the odd, linear one (uneven lighting or heating), which would
+    otherwise shift the saddle of a blurred, low-contrast corner by up to a pixel.
 
     Args:
         img, gx, gy: (H, W) smoothed image and its x / y derivatives.
@@ -185,33 +189,39 @@ def symmetric_fit(img: np.ndarray, gx: np.ndarray, gy: np.ndarray, pts: np.ndarr
         (N, 2) fitted centres, (N,) RMS residual (grey levels), (N,) positional sigma (px) from the fit.
     """
     p = pts.astype(np.float64).copy()
-    s = win.astype(np.float64)[:, None, None]
+    n = len(p)
+    s = np.maximum(win.astype(np.float64), 1.0)[:, None, None]
     off = _OFFS[None] * s  # (N, K, 2)
     wts = _OFF_W[None]
-    sig = np.full(len(p), np.inf)
-    res = np.full(len(p), np.inf)
+    wsum = float(_OFF_W.sum())
+    sig = np.full(n, np.inf)
+    res = np.full(n, np.inf)
+    eye = 1e-9 * np.eye(4)[None]
     for _ in range(iters):
         a, b = p[:, None] + off, p[:, None] - off
-        r = bilinear(img, a[..., 0], a[..., 1]) - bilinear(img, b[..., 0], b[..., 1])
+        d = bilinear(img, a[..., 0], a[..., 1]) - bilinear(img, b[..., 0], b[..., 1])
         jx = bilinear(gx, a[..., 0], a[..., 1]) - bilinear(gx, b[..., 0], b[..., 1])
         jy = bilinear(gy, a[..., 0], a[..., 1]) - bilinear(gy, b[..., 0], b[..., 1])
-        A = np.stack([np.stack([(wts * jx * jx).sum(1), (wts * jx * jy).sum(1)], 1),
-                      np.stack([(wts * jx * jy).sum(1), (wts * jy * jy).sum(1)], 1)], 1)  # (N, 2, 2)
-        g = np.stack([(wts * jx * r).sum(1), (wts * jy * r).sum(1)], 1)
-        det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] ** 2
-        ok = det > 1e-12 * np.maximum(A[:, 0, 0] * A[:, 1, 1], 1e-30)
-        inv = np.zeros_like(A)
-        inv[ok, 0, 0] = A[ok, 1, 1] / det[ok]
-        inv[ok, 1, 1] = A[ok, 0, 0] / det[ok]
-        inv[ok, 0, 1] = inv[ok, 1, 0] = -A[ok, 0, 1] / det[ok]
-        step = -np.einsum("nij,nj->ni", inv, g)
-        step = np.clip(step, -0.5 * s[:, 0], 0.5 * s[:, 0])  # small steps: stay in the basin
-        p = p + np.where(ok[:, None], step, 0.0)
-        wsum = wts.sum()
+        J = np.stack([jx, jy, -2 * off[..., 0], -2 * off[..., 1]], -1)  # (N, K, 4): dp, ramp
+        A = np.einsum("nki,nkj->nij", J * wts[..., None], J)
+        # the ramp at the current p: solved jointly below, so the residual is d - 2 g.x
+        scale = np.sqrt(np.maximum(np.einsum("nii->ni", A), 1e-30))
+        An = A / scale[:, :, None] / scale[:, None, :] + eye
+        try:
+            inv = np.linalg.inv(An) / scale[:, :, None] / scale[:, None, :]
+        except np.linalg.LinAlgError:
+            break
+        # unknowns u = (dp, g); linearised residual d + J u  (J's ramp columns are -2x: d - 2 g.x)
+        u = -np.einsum("nij,nj->ni", inv, np.einsum("nki,nk->ni", J * wts[..., None], d))
+        step = np.clip(u[:, :2], -0.5 * s[:, 0], 0.5 * s[:, 0])  # small steps: stay in the basin
+        r = d + np.einsum("nki,ni->nk", J, u)
         res = np.sqrt((wts * r * r).sum(1) / wsum)
-        sig = np.where(ok, np.sqrt(np.maximum(res**2 * wsum, 1e-12) * (inv[:, 0, 0] + inv[:, 1, 1]) / wsum), np.inf)
+        sig = np.sqrt(np.maximum(res**2 * wsum, 1e-12) * np.maximum(inv[:, 0, 0] + inv[:, 1, 1], 0) / wsum)
+        p = p + step
         if np.abs(step).max(initial=0.0) < 1e-3:
             break
+    ok = np.isfinite(p).all(1) & np.isfinite(sig)
+    sig[~ok] = np.inf
     return p, res, sig
 
 
@@ -220,7 +230,13 @@ def saddle_check(img: np.ndarray, H: np.ndarray, pts: np.ndarray, L: np.ndarray,
     """The saddle's shape: the four squares at the corner alternate (two opposite dark, two opposite bright).
 
     Each square is sampled at 9 points around its centre (the local homography, re-anchored on the
-    refined corner). Returns (ok (N,), contrast (N,): bright pair mean minus dark pair mean, >= 0).
+    refined corner) and the 36 values are fitted by ``mean + s * contrast / 2 + ramp . x`` (``s`` = +-1
+    alternating around the corner, ``x`` the lattice offset): a linear ramp (uneven heating, vignetting)
+    is allowed, anything else is not. The corner passes when the contrast stands well above both the
+    pixel noise and what the model leaves unexplained (an edge, a T-junction at the board's edge, clutter).
+
+    Returns:
+        ok (N,), contrast (N,): the fitted bright-minus-dark contrast (>= 0).
     """
     n = len(pts)
     ok = np.zeros(n, bool)
@@ -228,48 +244,60 @@ def saddle_check(img: np.ndarray, H: np.ndarray, pts: np.ndarray, L: np.ndarray,
     g = np.array([-0.2, 0.0, 0.2])
     sub = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
     quads = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    off = (quads[:, None] + sub[None]).reshape(-1, 2)
+    sign = np.repeat([1.0, -1.0, 1.0, -1.0], len(sub))
+    A = np.column_stack([np.ones(len(off)), sign / 2, off])
+    pinv = np.linalg.pinv(A)
     for i in range(n):
         if not np.isfinite(H[i]).all() or abs(H[i, 2, 2]) < 1e-12:
             continue
         shift = pts[i] - _apply(H[i], L[i : i + 1])[0]
-        q = (L[i][None, None] + quads[:, None] + sub[None]).reshape(-1, 2)
-        uv = _apply(H[i], q) + shift
+        uv = _apply(H[i], L[i][None] + off) + shift
         if not np.isfinite(uv).all():
             continue
-        v = bilinear(img, uv[:, 0], uv[:, 1]).reshape(4, -1)
-        m = np.median(v, axis=1)
-        spread = np.percentile(v, 90, axis=1) - np.percentile(v, 10, axis=1)
-        a, b = m[[0, 2]], m[[1, 3]]
-        c = abs(a.mean() - b.mean())
-        lo, hi = (a, b) if a.mean() < b.mean() else (b, a)
-        # opposite squares alike, neighbouring ones apart: the dark pair entirely below the bright pair
-        sep = hi.min() - lo.max()
+        v = bilinear(img, uv[:, 0], uv[:, 1])
+        coef = pinv @ v
+        c = abs(float(coef[1]))
+        resid = float(np.sqrt(np.mean((v - A @ coef) ** 2)))
         contrast[i] = c
-        ok[i] = bool(sep > 0.5 * c and c > max(8.0 * noise, 3.0) and (spread < 0.6 * c).all()
-                     and abs(a[0] - a[1]) < 0.35 * c and abs(b[0] - b[1]) < 0.35 * c)
+        ok[i] = bool(c > 3.0 * noise and resid < 0.25 * c)
     return ok, contrast
 
 
+_REASONS = ("", "no room for a window", "not a saddle", "off the lattice", "moved too far", "poor fit")
+
 
 def _fit(img: np.ndarray, grads: tuple[np.ndarray, np.ndarray], fr: Frames, L: np.ndarray, idx: np.ndarray,
-         start: np.ndarray, noise: float, image_size: tuple[int, int], shrink: float = 1.0) -> tuple[np.ndarray,
-                                                                                                  np.ndarray]:
+         start: np.ndarray, noise: float, image_size: tuple[int, int], shrink: float = 1.0,
+         sig_ref: float | None = None) -> tuple[np.ndarray, np.ndarray, float]:
     """Refine corners ``idx`` from ``start`` (gradient fit, then the symmetric fit) and judge them.
 
-    Returns the fitted points (M, 2) and whether each passed every check (M,).
+    The positional sigma of a corner may be at most 4x the view's median (``sig_ref``; from these corners
+    when None), 2% of its square or 0.1 px, whichever is largest: a corner fitted to something else than
+    a clean saddle stands out against the other corners of the same image.
+
+    Returns the fitted points (M, 2), a reason code per corner (M,): 0 = passed, else an index into
+    ``_REASONS``, and the sigma reference used.
     """
     sq = fr.square[idx]
     room = np.array([_room(p, q, image_size) for p, q in zip(start, fr.quad[idx], strict=True)])
     win = _windows(shrink * room, shrink * sq)
     p = _subpix(img, start, win)
-    psym, _res, sig = symmetric_fit(img, grads[0], grads[1], p, np.maximum(win, 2))
+    psym, _res, sig = symmetric_fit(img, grads[0], grads[1], p, np.maximum(win, 1.0))
     shape_ok, _contrast = saddle_check(img, fr.H[idx], psym, L[idx], noise)
     pred = fr.predicted[idx]
     off = np.where(np.isfinite(pred).all(1), np.linalg.norm(psym - pred, axis=1), np.inf)
     moved = np.linalg.norm(psym - start, axis=1)
-    ok = (shape_ok & (win >= 2) & np.isfinite(psym).all(1) & (off < 0.25 * sq) & (moved < 0.25 * sq)
-          & (sig < np.maximum(0.1, 0.02 * sq)))
-    return psym, ok
+    if sig_ref is None:
+        fin = sig[np.isfinite(sig)]
+        sig_ref = float(np.median(fin)) if len(fin) else 0.0
+    sig_max = np.maximum(np.maximum(0.02 * sq, 0.1), 4 * sig_ref)
+    why = np.zeros(len(idx), np.int64)
+    for code, bad in ((5, ~(sig < sig_max)),
+                      (4, ~(moved < 0.25 * sq)), (3, ~(off < 0.25 * sq)), (2, ~shape_ok),
+                      (1, (win < 1.0) | ~np.isfinite(psym).all(1))):
+        why[bad] = code  # the last (most basic) failing check names the reason
+    return psym, why, sig_ref
 
 
 def refine_saddles(gray: np.ndarray, rc: np.ndarray, pts: np.ndarray) -> SaddleFit:
@@ -296,18 +324,22 @@ def refine_saddles(gray: np.ndarray, rc: np.ndarray, pts: np.ndarray) -> SaddleF
     noise = noise_level(np.asarray(gray, np.float32))
     fr = local_frames(rc, pts, (w, h))
     L = np.stack([rc[:, 1], rc[:, 0]], 1).astype(np.float64)
-    idx = np.arange(n)
-    out, keep = _fit(img, grads, fr, L, idx, pts, noise, (w, h))
+    out, why, sig_ref = _fit(img, grads, fr, L, np.arange(n), pts, noise, (w, h))
     refitted = np.zeros(n, bool)
-    bad = np.flatnonzero(~keep & np.isfinite(fr.predicted).all(1))
+    bad = np.flatnonzero((why > 0) & np.isfinite(fr.predicted).all(1))
     if len(bad):
         # a second chance from where the neighbours put the corner, with a window half as large
-        p2, ok2 = _fit(img, grads, fr, L, bad, fr.predicted[bad], noise, (w, h), shrink=0.5)
+        p2, why2, _ = _fit(img, grads, fr, L, bad, fr.predicted[bad], noise, (w, h), shrink=0.5, sig_ref=sig_ref)
+        ok2 = why2 == 0
         out[bad[ok2]] = p2[ok2]
-        keep[bad[ok2]] = True
         refitted[bad[ok2]] = True
+        why[bad] = why2
+    keep = why == 0
     out = np.where(keep[:, None], out, pts)
     moved = np.linalg.norm(out - pts, axis=1)
-    info = {"dropped": int((~keep).sum()), "refitted": int(refitted.sum()),
+    reasons: dict[str, int] = {}
+    for code in why[~keep]:
+        reasons[_REASONS[code]] = reasons.get(_REASONS[code], 0) + 1
+    info = {"dropped": int((~keep).sum()), "refitted": int(refitted.sum()), "drop_reasons": reasons,
             "moved_px_max": round(float(moved[keep].max(initial=0.0)), 3)}
     return SaddleFit(out, keep, refitted, moved, info)
