@@ -17,7 +17,7 @@ refined corner is checked:
 * the lattice: the corner is where its neighbours predict it (a leave-one-out homography), within a
   fraction of the local square.
 
-A corner failing a check is re-fitted from its lattice prediction with a window half as large; if it
+A corner failing a check is re-fitted from its lattice prediction (its window sized there); if it
 still fails, it is dropped rather than reported. Thresholds scale with the local square size and the
 local contrast and noise; none is tuned to a data set. Pixel convention: OpenCV's.
 """
@@ -59,6 +59,7 @@ class Frames:
     room: np.ndarray  # (N,) half-size of the largest axis-aligned box centred on the corner inside its
     # four squares and the image, px
     quad: np.ndarray  # (N, 4, 2) the outline of the corner's four squares (nan where unknown)
+    extrapolated: np.ndarray  # (N,) bool: the prediction reaches beyond the neighbours (an outer corner)
 
 
 @dataclass
@@ -122,6 +123,10 @@ def local_frames(rc: np.ndarray, pts: np.ndarray, image_size: tuple[int, int]) -
     square = np.zeros(n)
     room = np.zeros(n)
     quads = np.full((n, 4, 2), np.nan)
+    pos = [(int(a), int(b)) for a, b in L]
+    have = set(pos)
+    extrap = np.array([not ((c - 1, r) in have and (c + 1, r) in have and (c, r - 1) in have and (c, r + 1) in have)
+                       for c, r in pos], bool)
     cheb = np.abs(L[:, None, :] - L[None, :, :]).max(2)
     for i in range(n):
         H = None
@@ -143,7 +148,7 @@ def local_frames(rc: np.ndarray, pts: np.ndarray, image_size: tuple[int, int]) -
         if np.isfinite(quad).all():
             quads[i] = quad
             room[i] = _room(pts[i], quad, image_size)
-    return Frames(Hs, pred, square, room, quads)
+    return Frames(Hs, pred, square, room, quads, extrap)
 
 
 def _room(p: np.ndarray, quad: np.ndarray, image_size: tuple[int, int]) -> float:
@@ -268,7 +273,7 @@ _REASONS = ("", "no room for a window", "not a saddle", "off the lattice", "move
 
 
 def _fit(img: np.ndarray, grads: tuple[np.ndarray, np.ndarray], fr: Frames, L: np.ndarray, idx: np.ndarray,
-         start: np.ndarray, noise: float, image_size: tuple[int, int], shrink: float = 1.0,
+         start: np.ndarray, noise: float, image_size: tuple[int, int],
          sig_ref: float | None = None) -> tuple[np.ndarray, np.ndarray, float]:
     """Refine corners ``idx`` from ``start`` (gradient fit, then the symmetric fit) and judge them.
 
@@ -281,20 +286,22 @@ def _fit(img: np.ndarray, grads: tuple[np.ndarray, np.ndarray], fr: Frames, L: n
     """
     sq = fr.square[idx]
     room = np.array([_room(p, q, image_size) for p, q in zip(start, fr.quad[idx], strict=True)])
-    win = _windows(shrink * room, shrink * sq)
+    win = _windows(room, sq)
     p = _subpix(img, start, win)
     psym, _res, sig = symmetric_fit(img, grads[0], grads[1], p, np.maximum(win, 1.0))
     shape_ok, _contrast = saddle_check(img, fr.H[idx], psym, L[idx], noise)
     pred = fr.predicted[idx]
     off = np.where(np.isfinite(pred).all(1), np.linalg.norm(psym - pred, axis=1), np.inf)
     moved = np.linalg.norm(psym - start, axis=1)
+    # an outer corner's prediction is an extrapolation (through the lens distortion too): more slack
+    lat_tol = np.where(fr.extrapolated[idx], 0.35, 0.25) * sq
     if sig_ref is None:
         fin = sig[np.isfinite(sig)]
         sig_ref = float(np.median(fin)) if len(fin) else 0.0
     sig_max = np.maximum(np.maximum(0.02 * sq, 0.1), 4 * sig_ref)
     why = np.zeros(len(idx), np.int64)
     for code, bad in ((5, ~(sig < sig_max)),
-                      (4, ~(moved < 0.25 * sq)), (3, ~(off < 0.25 * sq)), (2, ~shape_ok),
+                      (4, ~(moved < 0.25 * sq)), (3, ~(off < lat_tol)), (2, ~shape_ok),
                       (1, (win < 1.0) | ~np.isfinite(psym).all(1))):
         why[bad] = code  # the last (most basic) failing check names the reason
     return psym, why, sig_ref
@@ -328,8 +335,8 @@ def refine_saddles(gray: np.ndarray, rc: np.ndarray, pts: np.ndarray) -> SaddleF
     refitted = np.zeros(n, bool)
     bad = np.flatnonzero((why > 0) & np.isfinite(fr.predicted).all(1))
     if len(bad):
-        # a second chance from where the neighbours put the corner, with a window half as large
-        p2, why2, _ = _fit(img, grads, fr, L, bad, fr.predicted[bad], noise, (w, h), shrink=0.5, sig_ref=sig_ref)
+        # a second chance from where the neighbours put the corner (its window sized there)
+        p2, why2, _ = _fit(img, grads, fr, L, bad, fr.predicted[bad], noise, (w, h), sig_ref=sig_ref)
         ok2 = why2 == 0
         out[bad[ok2]] = p2[ok2]
         refitted[bad[ok2]] = True
