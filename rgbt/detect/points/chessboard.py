@@ -3,6 +3,12 @@
 Partial views, boards with a covered block of squares and low-resolution thermal frames go through the grid
 grower (``rgbt.detect.points.grid``); the lattice it finds is placed on the board where it fits (the covered
 block and the board edges seen in the image fix the offset of partial views, :func:`_place`).
+
+Both paths end in the same last accuracy step (``rgbt.detect.points.saddle.refine_saddles``), run on the
+image as given (not on the contrast-equalised copy): each corner is refined with a window inside its own
+four squares (sized from its neighbours, not from the median square, so a foreshortened outer column's
+window no longer reaches the board's edge), checked for a clean saddle, re-fitted from its lattice
+prediction or dropped; ``info["saddle"]`` counts the re-fitted and dropped corners and why.
 """
 
 from __future__ import annotations
