@@ -234,38 +234,42 @@ def saddle_check(img: np.ndarray, H: np.ndarray, pts: np.ndarray, L: np.ndarray,
                                                                                                            np.ndarray]:
     """The saddle's shape: the four squares at the corner alternate (two opposite dark, two opposite bright).
 
-    Each square is sampled at 9 points around its centre (the local homography, re-anchored on the
-    refined corner) and the 36 values are fitted by ``mean + s * contrast / 2 + ramp . x`` (``s`` = +-1
-    alternating around the corner, ``x`` the lattice offset): a linear ramp (uneven heating, vignetting)
-    is allowed, anything else is not. The corner passes when the contrast stands well above both the
-    pixel noise and what the model leaves unexplained (an edge, a T-junction at the board's edge, clutter).
+    Each square is sampled at 9 points 0.2-0.5 of a square from the corner (the local homography,
+    re-anchored on the refined corner: close enough that a narrow outer square, a frame or the image
+    border beyond it does not count; samples outside the image are left out) and the values are fitted
+    by ``mean + s * contrast / 2 + ramp . x`` (``s`` = +-1 alternating around the corner, ``x`` the
+    lattice offset): a linear ramp (uneven heating, vignetting) is allowed, anything else is not. The
+    corner passes when the contrast stands well above the pixel noise and above what the model leaves
+    unexplained (an edge, a T-junction at the board's edge, clutter).
 
     Returns:
         ok (N,), contrast (N,): the fitted bright-minus-dark contrast (>= 0).
     """
     n = len(pts)
+    h, w = img.shape
     ok = np.zeros(n, bool)
     contrast = np.zeros(n)
-    g = np.array([-0.2, 0.0, 0.2])
+    g = np.array([-0.15, 0.0, 0.15])
     sub = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
-    quads = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    quads = np.array([[-0.35, -0.35], [0.35, -0.35], [0.35, 0.35], [-0.35, 0.35]])
     off = (quads[:, None] + sub[None]).reshape(-1, 2)
     sign = np.repeat([1.0, -1.0, 1.0, -1.0], len(sub))
+    quad_of = np.repeat(np.arange(4), len(sub))
     A = np.column_stack([np.ones(len(off)), sign / 2, off])
-    pinv = np.linalg.pinv(A)
     for i in range(n):
         if not np.isfinite(H[i]).all() or abs(H[i, 2, 2]) < 1e-12:
             continue
         shift = pts[i] - _apply(H[i], L[i : i + 1])[0]
         uv = _apply(H[i], L[i][None] + off) + shift
-        if not np.isfinite(uv).all():
+        inside = np.isfinite(uv).all(1) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
+        if np.bincount(quad_of[inside], minlength=4).min() < 3:
             continue
-        v = bilinear(img, uv[:, 0], uv[:, 1])
-        coef = pinv @ v
+        v = bilinear(img, uv[inside, 0], uv[inside, 1])
+        coef, *_ = np.linalg.lstsq(A[inside], v, rcond=None)
         c = abs(float(coef[1]))
-        resid = float(np.sqrt(np.mean((v - A @ coef) ** 2)))
+        resid = float(np.sqrt(np.mean((v - A[inside] @ coef) ** 2)))
         contrast[i] = c
-        ok[i] = bool(c > 3.0 * noise and resid < 0.25 * c)
+        ok[i] = bool(c > 2.0 * noise and resid < 0.4 * c)  # an L or T junction leaves 0.7 c, an edge no c
     return ok, contrast
 
 
