@@ -7,14 +7,15 @@ than a pixel, a leave-one-out check decides: each camera is calibrated from one 
 board pose of each view is fitted without the corner in question, and the corner is compared with where
 that pose puts it. Measured (2 cores; issue 9):
 
-| set | SB views | vs SB median / max px (before -> after) | calibration RMS px: SB / rgbt |
+| set | SB finds | vs SB median / max px, before -> after | calibration RMS px, SB / rgbt |
 | --- | --- | --- | --- |
-| VimsLab thermal 5003 + 5270 | 16/16 | 0.48 / 4.60 -> 0.31 / 5.24 | 0.51, 0.46 / 0.18, 0.19 |
-| VimsLab RGB 640 + 1280 | 15/16 | 0.28 / 0.88 -> 0.20 / 0.75 | 0.14, 0.27 / 0.12, 0.25 |
-| sean85914 thermal, RGB (partial) | 1, 1 | 0.27 / 1.11, 0.22 / 1.03 -> 0.13 / 0.39, 0.14 / 0.90 | - |
+| VimsLab thermal 5003, 5270 | 8/8, 8/8 | 0.48 / 4.60 -> 0.31 / 3.39 | 0.51 / 0.19, 0.51 / 0.19 |
+| VimsLab RGB 640, 1280 | 7/8, 8/8 | 0.28 / 0.88 -> 0.13 / 0.60, 0.26 / 0.74 | 0.14 / 0.12, 0.27 / 0.25 |
+| sean85914 thermal, RGB (partial) | 1, 1 | 0.27 / 1.11 -> 0.12 / 0.39; 0.22 / 1.03 -> 0.14 / 0.90 | - |
 
-On the heated thermal boards SB's outermost corners are the ones off: where rgbt and SB differ by more
-than 1 px the leave-one-out pose agrees with rgbt to ~0.1 px and with SB to 1-3.5 px. The MRT coded board
+On the heated thermal boards SB's corners are the ones off (mostly the outermost): where rgbt and SB
+differ by more than 1 px (51 corners) the leave-one-out pose puts the corner 0.13-0.18 px (median) from
+rgbt's and 1.1-1.3 px from SB's. The MRT coded board
 (a marker covers 4 x 4 squares) is never found by SB (0/60), so it has no SB comparison.
 """
 
@@ -118,7 +119,7 @@ def test_vimslab_rgb_corners_agree_with_sb(vimslab):
     diff = np.concatenate([vimslab[c]["diff"] for c in ("rgb_13020556_resized640", "rgb_13232653")])
     n_views = sum(len(vimslab[c]["views"]) for c in ("rgb_13020556_resized640", "rgb_13232653"))
     assert n_views >= 15  # every view where SB finds the board is found by rgbt too
-    # measured 0.20 / 0.75 px (before this step: 0.28 / 0.88); SB itself fits a calibration worse
+    # measured 0.20 / 0.74 px (before this step: 0.28 / 0.88); SB itself fits a calibration worse
     assert np.median(diff) < 0.25 and diff.max() < 1.0, (np.median(diff), diff.max())
 
 
@@ -129,10 +130,10 @@ def test_vimslab_thermal_corners_agree_with_sb_or_beat_it(vimslab):
     for cam in ("thermal_5003", "thermal_5270"):
         r = vimslab[cam]
         assert len(r["views"]) == 8
-        assert all(len(v["ours"]) >= 48 for v in r["views"])  # measured 50-53 of 54 kept
-        assert np.median(r["diff"]) < 0.4  # measured 0.30 / 0.31 (before 0.48)
+        assert all(len(v["ours"]) >= 48 for v in r["views"])  # measured: all 54 kept
+        assert np.median(r["diff"]) < 0.4  # measured 0.31 / 0.32 (before 0.48)
         loo = _leave_one_out(r["views"], board)
-        assert loo["rms_ours"] < 0.6 * loo["rms_sb"], loo  # measured 0.18 vs 0.51, 0.19 vs 0.46
+        assert loo["rms_ours"] < 0.6 * loo["rms_sb"], loo  # measured 0.185 vs 0.508, 0.194 vs 0.511
         if len(loo["loo_ours"]):
             assert np.median(loo["loo_ours"]) < 0.5 < np.median(loo["loo_sb"]), loo
 

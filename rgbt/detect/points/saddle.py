@@ -34,7 +34,7 @@ import numpy as np
 from rgbt.detect.points.grid import SUBPIX, noise_level
 from rgbt.utils import bilinear
 
-__all__ = ["SaddleFit", "local_frames", "refine_saddles", "saddle_check", "symmetric_fit"]
+__all__ = ["Frames", "SaddleFit", "local_frames", "refine_saddles", "saddle_check", "symmetric_fit"]
 
 _MAX_WIN = 12  # cornerSubPix half-window cap (px): beyond this, more pixels add distortion, not precision
 _WIN_FRACTION = 0.5  # window half-size / distance from the corner to the edge of its four squares
