@@ -14,7 +14,7 @@ from helpers import copy_views, mini_flight
 from rgbt.calibration import load_calibration
 from rgbt.cli import main
 from rgbt.commands.calibrate_camera import EXIT_QUALITY_FAILED
-from rgbt.errors import CalibrationQualityError
+from rgbt.errors import CalibrationError, CalibrationQualityError
 from rgbt.intrinsics import load_camera
 from rgbt.intrinsics.quality import check_calibration_quality
 
@@ -57,11 +57,12 @@ def test_wrong_board_file_is_refused_and_nothing_is_written(flight_dir, wrong_bo
     # --force writes it, marked failed (and a dataset would refuse it).
     rc, text, _ = _calibrate_camera(capsys, wrong_board, images, out, "--force")
     assert rc == 0 and f"wrote {out}" in text and "written anyway (--force)" in text
-    cam = load_camera(out)
-    q = cam.extra["quality"]
+    q = json.loads(out.read_text())["quality"]
     assert q["status"] == "failed" and q["forced"] is True and q["causes"][0] == "board_mismatch"
-    with pytest.raises(CalibrationQualityError, match="failed its quality check: the board file says 5×7"):
-        check_calibration_quality(cam, what=str(out))
+    assert "the board file says 5×7" in q["reasons"][0]
+    # this forced calibration is nonsense (fx ~ 1e-5 px): the strict loader refuses it, naming the key
+    with pytest.raises(CalibrationError, match=r"cam.json: camera_matrix: fx = .* is not a plausible focal length"):
+        load_camera(out)
 
 
 def test_the_right_board_file_writes_a_good_calibration(flight_dir, tmp_path, capsys):
