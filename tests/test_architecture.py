@@ -19,7 +19,7 @@ LAYERS: dict[str, int] = {
     "rgbt.io": 1,
     "rgbt.board": 2,
     "rgbt.calibration": 3,
-    "rgbt.synthetic": 4,
+    "rgbt.synthetic": 4, "rgbt.synthetic_scenes": 4,
     "rgbt.detect": 5, "rgbt.patterns": 5,
     "rgbt.intrinsics": 6,
     "rgbt.pairing": 7,
@@ -27,6 +27,7 @@ LAYERS: dict[str, int] = {
     "rgbt.warp": 9,
     "rgbt.dataset": 10, "rgbt.transforms": 10, "rgbt.stats": 10,
     "rgbt.export": 11, "rgbt.report": 11, "rgbt.pipeline": 11,
+    "rgbt.sidecar": 11, "rgbt.report_plots": 11, "rgbt.report_html": 11, "rgbt.preview": 11,
     "rgbt.commands": 12, "rgbt.cli": 12,
 }
 # optional dependencies may be imported inside functions (through rgbt.utils.optional_import preferably)
