@@ -9,12 +9,14 @@ a plot is drawn):
 
 - ``errors_scatter.png``: registration error x vs y (thermal pixels) of every point of the held-out
   pairs, one panel per homography (and per check scene set).
-- ``errors_by_distance.png``: per pair RMS of each homography against the board's distance (parallax).
-- ``per_view_rms.png``: each camera's reprojection RMS per view.
-- ``coverage.png``: where in each image the board's points were detected.
+- ``errors_by_distance.png``, ``per_view_rms.png``, ``coverage.png``: drawn by ``rgbt.report_plots``
+  (distance on a linear axis with the check scenes, outlier views flagged, points per cell as a heat map).
 - ``overlay.png``: the sample pair's RGB warped into the thermal frame, as a checkerboard and as an
   edge blend (``cv2.remap``; the per-sample torch warp lives in ``rgbt.warp``).
-- ``report.txt``: the summary table and the warnings.
+- ``report.txt``: the summary table, the cameras' intrinsics and the warnings.
+
+The per-point errors the scatter plot draws live in ``calibration.errors.json`` beside the calibration
+(``rgbt.sidecar``); without it the plots draw from what ``calibration.json`` holds.
 """
 
 from __future__ import annotations
@@ -29,7 +31,10 @@ import numpy as np
 from rgbt.calibration import RigCalibration, homography_from_extrinsics, load_calibration
 from rgbt.errors import CalibrationError, PlotDependencyError
 from rgbt.io import ImageReadError, read_image
+from rgbt.report_plots import figure as _figure
+from rgbt.report_plots import intrinsics_lines, plot_by_distance, plot_coverage, plot_per_view
 from rgbt.rig import format_summary
+from rgbt.sidecar import with_full_errors
 from rgbt.utils import optional_import, to_uint8
 
 __all__ = [
@@ -58,16 +63,6 @@ _HOMOGRAPHY_LABELS = {
 
 
 _PLOTS = "the calibration report draws its plots"
-
-
-def _figure(*args: Any, **kwargs: Any) -> Any:
-    """A matplotlib ``Figure`` with its own Agg canvas (no pyplot global state); ``PlotDependencyError`` when
-    matplotlib is not installed."""
-    figure = optional_import("matplotlib.figure", _PLOTS)
-    backend_agg = optional_import("matplotlib.backends.backend_agg", _PLOTS)
-    fig = figure.Figure(*args, **kwargs)
-    backend_agg.FigureCanvasAgg(fig)  # attaches itself
-    return fig
 
 
 # --------------------------------------------------------------------------------------- warnings
@@ -285,92 +280,6 @@ def _circle(radius: float) -> Any:
     return patches.Circle((0, 0), radius, fill=False, color="tab:red", lw=0.8, ls="--")
 
 
-def _plot_by_distance(calib: RigCalibration, path: Path) -> Path | None:
-    err = calib.errors or {}
-    dist = err.get("pair_distance_m") or {}
-    series = []
-    for key, label in _HOMOGRAPHY_LABELS.items():
-        per = _registration(calib, key).get("per_pair") or []
-        pts = [(dist[p["pair"]], p["rms"]) for p in per if p.get("n_points") and p["pair"] in dist]
-        if pts:
-            series.append((label, np.array(pts)))
-    if not series:
-        return None
-    fig = _figure(figsize=(7, 4.2), layout="constrained")
-    ax = fig.add_subplot(1, 1, 1)
-    for label, pts in series:
-        ax.plot(pts[:, 0], pts[:, 1], "o", ms=5, label=label)
-    ax.set_xlabel("board distance (m)")
-    ax.set_ylabel("per-pair RMS (thermal px)")
-    ax.set_yscale("symlog", linthresh=1.0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(f"Registration error per pair vs board distance ({err.get('evaluated_on', 'pairs')})", fontsize=9)
-    fig.savefig(path, dpi=110)
-    return path
-
-
-def _per_view(calib: RigCalibration, cam: str) -> list[tuple[str, float]]:
-    ev = (calib.errors or {}).get(cam) or {}
-    views = [(v["view"], float(v["rms_px"])) for v in ev.get("per_view") or [] if v.get("rms_px") is not None]
-    if views:
-        return views
-    extra = getattr(calib, cam).extra or {}
-    rms, paths = extra.get("per_view_rms_px") or [], extra.get("view_paths") or []
-    return [(Path(p).stem if p else f"view {i}", float(r)) for i, (p, r) in enumerate(zip(paths, rms, strict=False))]
-
-
-def _plot_per_view(calib: RigCalibration, path: Path) -> Path | None:
-    data = {c: _per_view(calib, c) for c in ("rgb", "thermal")}
-    if not any(data.values()):
-        return None
-    fig = _figure(figsize=(max(7.0, 0.22 * max(len(v) for v in data.values()) + 2), 6), layout="constrained")
-    for i, cam in enumerate(("rgb", "thermal")):
-        ax = fig.add_subplot(2, 1, i + 1)
-        views = data[cam]
-        if not views:
-            ax.set_axis_off()
-            ax.set_title(f"{cam}: no per-view data")
-            continue
-        names, vals = zip(*views, strict=True)
-        ax.bar(range(len(vals)), vals, color="tab:blue" if cam == "rgb" else "tab:orange")
-        med = float(np.median(vals))
-        ax.axhline(med, color="k", lw=0.8, ls="--", label=f"median {med:.3f} px")
-        ax.set_xticks(range(len(vals)))
-        ax.set_xticklabels(names, rotation=90, fontsize=6)
-        ax.set_ylabel("reprojection RMS (px)")
-        ax.legend(fontsize=8)
-        ax.set_title(f"{cam.upper() if cam == 'rgb' else 'thermal'} camera: reprojection RMS per view "
-                     "(intrinsics fixed, board pose refitted)", fontsize=9)
-    fig.savefig(path, dpi=110)
-    return path
-
-
-def _plot_coverage(calib: RigCalibration, path: Path) -> Path | None:
-    err = calib.errors or {}
-    if not any((err.get(c) or {}).get("coverage") for c in ("rgb", "thermal")):
-        return None
-    fig = _figure(figsize=(11, 4.6), layout="constrained")
-    for i, cam in enumerate(("rgb", "thermal")):
-        ax = fig.add_subplot(1, 2, i + 1)
-        cov = (err.get(cam) or {}).get("coverage") or {}
-        w, h = getattr(calib, cam).image_size
-        counts = np.asarray(cov.get("counts") or [[0]], dtype=float)
-        ax.imshow(counts > 0, extent=(-0.5, w - 0.5, h - 0.5, -0.5), cmap="Greens", vmin=0, vmax=2.5,
-                  interpolation="nearest", alpha=0.6)
-        pts = np.asarray(cov.get("points") or np.zeros((0, 2)), dtype=float).reshape(-1, 2)
-        ax.scatter(pts[:, 0], pts[:, 1], s=1, c="k", alpha=0.4, lw=0)
-        ax.set_xlim(-0.5, w - 0.5)
-        ax.set_ylim(h - 0.5, -0.5)
-        ax.set_aspect("equal")
-        frac = cov.get("fraction")
-        ax.set_title(f"{'RGB' if cam == 'rgb' else 'thermal'} {w}x{h}: detected points, "
-                     f"{frac:.0%} of grid cells covered" if frac is not None else cam, fontsize=9)
-    fig.suptitle("Board coverage (shaded: cells of an 8x6 grid holding points)", fontsize=10)
-    fig.savefig(path, dpi=110)
-    return path
-
-
 def _plot_overlay(calib: RigCalibration, path: Path, rgb_path: str | Path | None,
                   thermal_path: str | Path | None) -> tuple[Path | None, str | None]:
     sample = calib.extra.get("sample_pair") or {}
@@ -418,13 +327,13 @@ def write_report(calibration: str | Path | RigCalibration, out_dir: str | Path, 
         CalibrationError: the calibration file cannot be read.
         PlotDependencyError: matplotlib is missing.
     """
-    calib = load_calibration(calibration)
+    calib = with_full_errors(load_calibration(calibration))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     notes: list[str] = []
-    for fn, name in ((_plot_scatter, "errors_scatter.png"), (_plot_by_distance, "errors_by_distance.png"),
-                     (_plot_per_view, "per_view_rms.png"), (_plot_coverage, "coverage.png")):
+    for fn, name in ((_plot_scatter, "errors_scatter.png"), (plot_by_distance, "errors_by_distance.png"),
+                     (plot_per_view, "per_view_rms.png"), (plot_coverage, "coverage.png")):
         p = fn(calib, out / name)
         if p is not None:
             written.append(p)
@@ -434,7 +343,8 @@ def write_report(calibration: str | Path | RigCalibration, out_dir: str | Path, 
     if note:
         notes.append(note)
     warnings = report_warnings(calib)
-    text = [f"rgbt calibration report: {calib.source or 'calibration'}", "", format_summary(calib), ""]
+    text = [f"rgbt calibration report: {calib.source or 'calibration'}", "", format_summary(calib), "",
+            *intrinsics_lines(calib), ""]
     text += ["warnings:", *[f"- {w}" for w in warnings]] if warnings else ["no warnings"]
     if notes:
         text += ["", *notes]

@@ -149,19 +149,36 @@ def with_full_errors(calib: RigCalibration | str | Path) -> RigCalibration:
     return dataclasses.replace(calib, errors=errors, extra={**calib.extra, "evidence": side.get("evidence") or {}})
 
 
-def _board_of(check_board: Board | str | Path | None, calib: RigCalibration) -> Board | None:
+def _calibration_board(calib: RigCalibration) -> Board | None:
+    try:
+        return Board.from_dict(calib.board, source="calibration board") if calib.board else None
+    except BoardError:
+        return None
+
+
+def _check_board(check_board: Board | str | Path | None, calib: RigCalibration) -> Board | None:
+    """The given check board, else the one the pipeline recorded (``inputs.check_board``), else the calibration's."""
     if isinstance(check_board, Board):
         return check_board
     if check_board is None:
-        check_board = ((calib.extra.get("inputs") or {}).get("check_board")) or None
-    if check_board is not None:
-        return load_board(check_board)
-    if calib.board:
-        try:
-            return Board.from_dict(calib.board, source="calibration board")
-        except BoardError:
-            return None
-    return None
+        check_board = (calib.extra.get("inputs") or {}).get("check_board") or None
+    return load_board(check_board) if check_board is not None else _calibration_board(calib)
+
+
+def _plane(pp: Any, calib: RigCalibration, board: Board | None) -> dict[str, Any]:
+    """A pair's board plane in the RGB frame from its RGB points alone: ``distance_m`` (RGB camera to the board
+    centre), ``plane_normal`` and ``plane_distance_m`` (``n·X = d``); empty when the pose cannot be solved."""
+    if board is None:
+        return {}
+    keys, px = pp.rgb_all if getattr(pp, "rgb_all", None) is not None else (pp.keys, pp.rgb_px)
+    try:
+        R, t, _ = board_pose(calib.rgb, keys, px, board)
+    except (ValueError, KeyError, IndexError, BoardError):
+        return {}
+    centre = np.array([*np.asarray(board.size_m) / 2, 0.0])
+    n = R[:, 2]
+    return {"distance_m": float(np.linalg.norm(R @ centre + t)), "plane_normal": n.tolist(),
+            "plane_distance_m": float(n @ t)}
 
 
 def check_distances(checks: Sequence[Any], calib: RigCalibration, board: Board) -> dict[str, float]:
@@ -170,23 +187,16 @@ def check_distances(checks: Sequence[Any], calib: RigCalibration, board: Board) 
     ``checks``: ``rgbt.rig.PairPoints`` (``name``, ``keys``, ``rgb_px``); scenes whose pose cannot be
     solved (fewer than 4 points, keys not on ``board``) are left out.
     """
-    centre = np.array([*np.asarray(board.size_m) / 2, 0.0])
-    out: dict[str, float] = {}
-    for pp in checks:
-        try:
-            R, t, _ = board_pose(calib.rgb, pp.keys, pp.rgb_px, board)
-        except (ValueError, KeyError, IndexError, BoardError):
-            continue
-        out[pp.name] = float(np.linalg.norm(R @ centre + t))
-    return out
+    return {pp.name: d for pp in checks if (d := _plane(pp, calib, board).get("distance_m")) is not None}
 
 
 def prep_evidence(result: Any, check_board: Board | str | Path | None = None) -> dict[str, Any]:
     """What the report's pictures need from a ``rgbt.pipeline.PrepResult``: ``pairs`` (board pair name →
-    ``rgb``, ``thermal`` image paths) and ``checks`` (check scene name → ``rgb``, ``thermal``, ``distance_m``).
+    ``rgb``, ``thermal`` image paths and the board's plane) and ``checks`` (check scene name → the same, with
+    ``distance_m``).
 
-    ``check_board``: the check scenes' board (default: the calibration board; scenes whose keys it does
-    not have get no distance).
+    ``check_board``: the check scenes' board (default: the one the pipeline recorded, else the calibration
+    board; scenes whose keys it does not have get no plane or distance).
     """
     calib = result.calibration
 
@@ -194,7 +204,7 @@ def prep_evidence(result: Any, check_board: Board | str | Path | None = None) ->
         return {"rgb": pp.rgb_path and str(Path(pp.rgb_path).resolve()),
                 "thermal": pp.thermal_path and str(Path(pp.thermal_path).resolve())}
 
-    board = _board_of(check_board, calib) if result.checks else None
-    dist = check_distances(result.checks, calib, board) if board is not None else {}
-    return {"pairs": {pp.name: files(pp) for pp in result.points},
-            "checks": {pp.name: {**files(pp), "distance_m": dist.get(pp.name)} for pp in result.checks}}
+    board = _calibration_board(calib)
+    cboard = _check_board(check_board, calib) if result.checks else None
+    return {"pairs": {pp.name: {**files(pp), **_plane(pp, calib, board)} for pp in result.points},
+            "checks": {pp.name: {**files(pp), **_plane(pp, calib, cboard)} for pp in result.checks}}

@@ -54,7 +54,7 @@ class ChannelStats:
 
 
 def compute_channel_stats(dataset: Any, *, max_samples: int | None = None, valid_only: bool = True,
-                          num_workers: int = 0, progress: bool = False,
+                          num_workers: int = 0, progress: bool | None = None,
                           mp_context: str | None = "spawn") -> ChannelStats:
     """Mean and std per channel of ``dataset[i]["image"]``, over its valid pixels.
 
@@ -66,7 +66,8 @@ def compute_channel_stats(dataset: Any, *, max_samples: int | None = None, valid
         max_samples: use this many samples, evenly spaced over the dataset (None: all).
         valid_only: count only pixels where ``sample["valid"]`` is True.
         num_workers: DataLoader workers reading the samples.
-        progress: show a tqdm bar.
+        progress: show a tqdm bar (samples done, rate, time left) on stderr; None (default): when stderr is a
+            terminal; True: always; False: never.
         mp_context: how workers start (``"spawn"``: clean processes, safe after OpenCV ran in this
             one; None: the DataLoader default, fork on Linux).
     """
@@ -83,7 +84,9 @@ def compute_channel_stats(dataset: Any, *, max_samples: int | None = None, valid
     count = 0
     mean: torch.Tensor | None = None
     m2: torch.Tensor | None = None
-    for sample in tqdm(loader, total=len(indices), desc="channel statistics", unit="sample", disable=not progress):
+    bar = tqdm(loader, total=len(indices), desc="channel statistics", unit="sample",
+               disable=None if progress is None else not progress)
+    for sample in bar:
         img = sample["image"].detach().to("cpu", torch.float64)
         x = img.reshape(img.shape[0], -1)
         if valid_only and sample.get("valid") is not None:

@@ -8,6 +8,7 @@ from pathlib import Path
 from rgbt.calibration import load_calibration
 from rgbt.errors import PlotDependencyError, UserError
 from rgbt.report import report_warnings, write_report
+from rgbt.report_html import write_html_report
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,6 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="folder for the report (created if missing)")
     p.add_argument("--rgb-image", type=Path, help="RGB image for the overlay (default: the sample pair in the file)")
     p.add_argument("--thermal-image", type=Path, help="thermal image for the overlay (with --rgb-image)")
+    p.add_argument("--html", action="store_true",
+                   help="also write report.html: one self-contained page (tables, warnings, the plots, and an "
+                        "interactive swipe/blend overlay with zoom per held-out pair and check scene)")
     p.set_defaults(func=run)
 
 
@@ -43,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("give both --rgb-image and --thermal-image, or neither")
     calib = load_calibration(args.calibration)
     written = write_report_or_explain(args.calibration, args.out, args.rgb_image, args.thermal_image)
+    if args.html:
+        written.append(write_html_report(args.calibration, args.out / "report.html", plots=written))
     for w in report_warnings(calib):
         print(f"warning: {w}")
     for p in written:
