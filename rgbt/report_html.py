@@ -129,7 +129,8 @@ def _overlay_html(calib: RigCalibration, pair: dict[str, Any], i: int) -> str:
     return f"""<section class="pair" id="pair-{i}">
 <h3>{_esc(pair['name'])} <small>{_esc(pair['kind'])}: RGB warped through {_esc(pair['how'])}{_esc(rms_txt)}</small></h3>
 <div class="controls">
-<label>mode <select class="mode"><option value="swipe">swipe</option><option value="blend">blend</option></select></label>
+<label>mode <select class="mode"><option value="swipe">swipe</option><option value="blend">blend</option>
+</select></label>
 <label>RGB <input class="mix" type="range" min="0" max="100" value="50" aria-label="swipe or blend amount"></label>
 <button class="zin" type="button">zoom +</button><button class="zout" type="button">zoom &minus;</button>
 <button class="zreset" type="button">1:1</button><span class="zlabel">100%</span>
@@ -168,7 +169,7 @@ def _camera_table(calib: RigCalibration) -> str:
         cam = getattr(calib, name)
         K, ex = cam.K, cam.extra or {}
 
-        def val(v: float, key: str) -> str:
+        def val(v: float, key: str, ex: dict[str, Any] = ex) -> str:
             s = ex.get(key)
             return f"{v:.3f}" + (f" &plusmn; {s:.3f}" if isinstance(s, (int, float)) else "")
 

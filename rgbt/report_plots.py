@@ -124,7 +124,11 @@ def plot_coverage(calib: RigCalibration, path: Path) -> Path | None:
         ax = fig.add_subplot(1, 2, i + 1)
         cov = (err.get(cam) or {}).get("coverage") or {}
         w, h = getattr(calib, cam).image_size
-        counts = np.asarray(cov.get("counts") or [[0]], dtype=float)
+        if not cov.get("counts"):
+            ax.set_axis_off()
+            ax.set_title(f"{_CAMERA_LABEL[cam]} {w}x{h}: no coverage recorded", fontsize=9)
+            continue
+        counts = np.asarray(cov["counts"], dtype=float)
         rows, cols = counts.shape
         shown = np.ma.masked_equal(counts, 0)
         vmax = max(float(counts.max()), 1.0)
@@ -156,7 +160,7 @@ def plot_coverage(calib: RigCalibration, path: Path) -> Path | None:
 
 def _rect(x: float, y: float, w: float, h: float) -> Any:
     patches = optional_import("matplotlib.patches", _PLOTS)
-    return patches.Rectangle((x, y), w, h, facecolor="tab:red", edgecolor="white", hatch="//", alpha=0.85, lw=0.5)
+    return patches.Rectangle((x, y), w, h, facecolor="tab:red", edgecolor="white", hatch="//", lw=0.5)
 
 
 # ------------------------------------------------------------------------------------------ distance
@@ -188,6 +192,14 @@ def _distance_series(calib: RigCalibration) -> list[tuple[str, str, np.ndarray, 
 def plot_by_distance(calib: RigCalibration, path: Path) -> Path | None:
     """``errors_by_distance.png``: per-pair RMS vs distance (linear), boards and check scenes, with the parallax
     the working-distance homography predicts."""
+    fig = _distance_figure(calib)
+    if fig is None:
+        return None
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def _distance_figure(calib: RigCalibration) -> Any:
     series = _distance_series(calib)
     if not series:
         return None
@@ -218,8 +230,7 @@ def plot_by_distance(calib: RigCalibration, path: Path) -> Path | None:
                else "; check scenes not drawn: their distances are not recorded (no calibration.errors.json)")
     ax.set_title(f"Registration error per pair vs distance (boards: {(calib.errors or {}).get('evaluated_on', 'pairs')}"
                  f", filled; check scenes: open squares){missing}", fontsize=9)
-    fig.savefig(path, dpi=110)
-    return path
+    return fig
 
 
 # ------------------------------------------------------------------------------------------ intrinsics

@@ -634,3 +634,46 @@ def jpeg_with_size(jpeg: bytes, width: int, height: int) -> bytes:
             return jpeg[: i + 5] + struct.pack(">HH", height, width) + jpeg[i + 9 :]
         i += 2 + length
     raise AssertionError("no SOF segment")
+
+
+# --- demo/report/preview (issue 14): a small calibration with its sidecar, rendered pairs for the overlays
+def small_report_rig() -> SyntheticRig:
+    """The default rig's geometry at small image sizes (RGB 480x360, thermal 160x128): quick to render."""
+    return make_rig(0, rgb_size=(480, 360), thermal_size=(160, 128))
+
+
+def report_calibration(rig: SyntheticRig, out: Path, n_pairs: int = 12, n_checks: int = 3,
+                       render: bool = True) -> Path:
+    """``out/calibration.json`` + its sidecar from exact projections (``calibrate_rig``, d = 30 m, check scenes);
+    with ``render``, the held-out pairs and the check scenes are rendered into ``out`` and named in the evidence."""
+    from rgbt.rig.calibrate import calibrate_rig
+    from rgbt.sidecar import save_calibration_split
+
+    pairs, checks = board_pairs(rig, n_pairs, seed=3), facade_pairs(rig, n_checks, seed=4)
+    views = [(p.name, *p.rgb_all) for p in pairs]
+    tviews = [(p.name, *p.thermal_all) for p in pairs]
+    res = calibrate_rig(pairs, rig.rgb, rig.thermal, rig.board, distance_m=30.0, checks=checks, rgb_views=views,
+                        thermal_views=tviews)
+    calib = res.calibration
+    evidence: dict = {"pairs": {}, "checks": {}}
+    if render:
+        poses = dict(zip([p.name for p in pairs], rig.board_poses(n_pairs, seed=3), strict=True))
+        for name in res.heldout_pairs:
+            view = rig.render_board_view(poses[name], 0)
+            R_b, t_b = poses[name]
+            evidence["pairs"][name] = {**_write_pair(out, name, view), "plane_normal": R_b[:, 2].tolist(),
+                                       "plane_distance_m": float(R_b[:, 2] @ t_b), "distance_m": float(t_b[2])}
+        for i, d in enumerate(np.linspace(20, 40, n_checks)):
+            view = rig.render_facade_view(float(d), i)
+            evidence["checks"][f"scene_{i}"] = {**_write_pair(out, f"scene_{i}", view), "distance_m": float(d)}
+    save_calibration_split(calib, out / "calibration.json", evidence=evidence)
+    return out / "calibration.json"
+
+
+def _write_pair(out: Path, name: str, view) -> dict:
+    (out / "rgb").mkdir(parents=True, exist_ok=True)
+    (out / "thermal").mkdir(parents=True, exist_ok=True)
+    rgb, th = out / "rgb" / f"{name}.jpg", out / "thermal" / f"{name}.png"
+    cv2.imwrite(str(rgb), cv2.cvtColor(view.rgb, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(th), view.thermal)
+    return {"rgb": str(rgb), "thermal": str(th)}
