@@ -136,12 +136,12 @@ def next_commands(out: Path, distance_m: float, training: bool = True) -> list[t
          f"--distance-m {d} --out {out / 'preview'} --index 0 1 2"),
         ("export shards for training",
          f"rgbt export --rgb {tr / 'rgb'} --thermal {tr / 'thermal'} --masks {tr / 'masks'} --calibration {cal} "
-         f"--distance-m {d} --out {out / 'shards'} --image-dtype float16 --samples-per-shard 8"),
+         f"--distance-m {d} --out {out / 'shards'} --image-dtype float16 --samples-per-shard 4"),
         ("train a tiny 4-channel network (from the rgbt source folder)",
          f"python scripts/train_segmentation.py --rgb {tr / 'rgb'} --thermal {tr / 'thermal'} --masks {tr / 'masks'} "
          f"--calibration {cal} --distance-m {d} --epochs 3"),
         ("... or from the shards",
-         f"python scripts/train_segmentation.py --shards {out / 'shards'} --epochs 3"),
+         f"python scripts/train_segmentation.py --shards {out / 'shards'} --epochs 3 --augment --size 256 320"),
     ]
 
 
