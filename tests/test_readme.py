@@ -22,6 +22,7 @@ import re
 import shlex
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -33,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 RUN = {"bash", "python"}
 KNOWN = RUN | {"bash no-run", "python no-run", "yaml", "text", ""}
-DEMO_ARGS = ["--views", "10", "--facades", "2", "--scenes", "8", "--rgb-size", "800x600", "--no-progress"]
+DEMO_ARGS = ["--views", "10", "--facades", "2", "--scenes", "6", "--rgb-size", "640x480", "--no-progress"]
 TIMEOUT_S = 1200
 
 
@@ -118,19 +119,21 @@ def test_demo_prints_where_everything_is_and_the_readme_commands(demo):
 
 def test_every_block_runs_after_the_demo(demo):
     root, _ = demo
-    ran = []
+    ran: list[tuple[int, float]] = []
     for k, (line, info, code) in enumerate(readme_blocks(README.read_text())):
         if info not in RUN:
             continue
         what = f"README.md:{line} ({info} block)"
+        t0 = time.perf_counter()
         if info == "bash":
             out = _run(["bash", "-euo", "pipefail", "-c", code], root, what)
         else:
             script = root / f"readme_block_{k:02d}_line{line}.py"
             script.write_text(code)
             out = _run([sys.executable, script.name], root, what)
-        ran.append(line)
+        ran.append((line, time.perf_counter() - t0))
         if "scripts/train_segmentation.py" in code:
             fell = re.findall(r"loss fell: first step ([\d.]+) -> last epoch ([\d.]+)", out)
             assert fell and all(float(b) < float(a) for a, b in fell), f"{what}: the loss did not fall\n{out[-3000:]}"
+    print("README blocks run (line: seconds):", ", ".join(f"{n}: {t:.0f}" for n, t in ran))
     assert len(ran) >= 8
