@@ -132,3 +132,32 @@ class ImageBudgetError(ImageReadError):
 
     Refused from the header, before a pixel is decoded; the message names the file, its size and the limit.
     """
+
+
+# ---- errors added by the verdict work (keep this block separate) ----
+__all__ += ["CalibrationQualityError"]
+
+
+class CalibrationQualityError(RgbtError, ValueError):
+    """A calibration failed its quality check (or is marked ``quality: failed`` in its file) and the caller
+    asked to refuse it. ``verdict`` holds the verdict (``status``, ``reasons``, ``evidence``) as a dict."""
+
+    def __init__(self, message: str, verdict: dict | None = None) -> None:
+        super().__init__(message)
+        self.verdict = verdict or {}
+
+
+# ---- errors added by the ray/layouts work (keep this block separate) ----
+# (none: the Ray engine, the layouts and the URL checks raise ExportError / ShardError / MissingDependencyError)
+
+
+# ---- errors added by the geometry work (keep this block separate) ----
+__all__ += ["XmpError", "GeometryError"]
+
+
+class XmpError(RgbtError, ValueError):
+    """An image's XMP packet is refused (a DOCTYPE/ENTITY declaration, over 1 MB) or is not XML. Names the file."""
+
+
+class GeometryError(RgbtError, ValueError):
+    """A per-sample plane or depth image that cannot be used (bad normal, depth image of the wrong size)."""

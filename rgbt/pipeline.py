@@ -29,8 +29,12 @@ from rgbt import __version__
 from rgbt.board import Board, load_board
 from rgbt.calibration import CameraModel, RigCalibration
 from rgbt.detect import Detections, detect, detect_files
+from rgbt.detect.points.labels import consistent_labels
 from rgbt.errors import CalibrationError, IntrinsicsError, PairingError, RigError
-from rgbt.intrinsics import CameraCalibrationResult, calibrate_camera, load_camera
+from rgbt.intrinsics import CameraCalibrationResult, load_camera
+from rgbt.intrinsics.circle_grid import calibrate_circle_grid, unbiased_detections
+from rgbt.intrinsics.quality import Verdict
+from rgbt.intrinsics.verdict import rig_verdict
 from rgbt.pairing import ImagePair, PairingResult, pair_images
 from rgbt.report import report_warnings
 from rgbt.rig.calibrate import RigResult, calibrate_rig
@@ -99,7 +103,10 @@ class PrepResult:
     ``thermal_result``: each camera's calibration (None for a given camera); ``points``: the pairs' common
     keypoints; ``checks``: the check scenes' pairs; ``inputs``: every file in the inputs hash; ``notices``:
     run-time warnings (unpaired and unreadable images); ``warnings``: plain-words warnings about what
-    makes the calibration weak (``rgbt.report.report_warnings``).
+    makes the calibration weak (``rgbt.report.report_warnings``); ``verdict``: the quality verdict of the
+    whole calibration (``rgbt.intrinsics.verdict.rig_verdict``: the worst of the cameras' and the rig's own
+    evidence), also in ``calibration.extra["quality"]``. Nothing is refused here: ``rgbt calibrate``
+    refuses to write a failed calibration unless ``--force``.
     """
 
     calibration: RigCalibration
@@ -112,6 +119,8 @@ class PrepResult:
     inputs: list[Path]
     notices: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    verdict: Verdict | None = None
+    unreadable: list[str] = field(default_factory=list)  # why each skipped image could not be read
 
     @property
     def summary(self) -> str:
@@ -182,9 +191,17 @@ def _camera(dets: dict[Path, _Det], board: Board, model: str, given: CameraModel
             raise CalibrationError(f"{given_path}: this {label} calibration is for {given.image_size[0]}x"
                                    f"{given.image_size[1]} images, but the {label} images are {size[0]}x{size[1]}")
         return given, None
-    res = calibrate_camera([d for d in dets.values() if _ok(d)], board, model=model, name=f"{label} camera",
-                           include_centres=include_centres)
+    res = calibrate_circle_grid([d for d in dets.values() if _ok(d)], board, model=model, name=f"{label} camera",
+                                include_centres=include_centres)  # = calibrate_camera for boards other than circles
     return res.camera, res
+
+
+def _unbias(dets: dict[Path, _Det], res: CameraCalibrationResult | None, board: Board) -> None:
+    """Replace each circle's measured centroid by the image of its centre under the camera's fitted model."""
+    if res is None:  # a given camera: no poses to correct with; the centroids stay
+        return
+    ok = [p for p, d in dets.items() if _ok(d)]
+    dets.update(zip(ok, unbiased_detections([dets[p] for p in ok], res, board), strict=True))
 
 
 def _rejected_keys(res: CameraCalibrationResult | None) -> dict[str, set[int]]:
@@ -358,14 +375,23 @@ def prepare_calibration(options: PrepOptions | None = None, *, log: _Say | None 
     th_files = sorted({*[p.thermal for p in pairing.pairs], *pairing.unpaired_thermal})
     dets_r = _detect(rgb_files, board, "rgb", opts)
     dets_t = _detect(th_files, board, "thermal", opts)
-    for _, e in [(p, d) for p, d in [*dets_r.items(), *dets_t.items()] if not _ok(d)]:
+    unreadable = [str(d) for d in [*dets_r.values(), *dets_t.values()] if not _ok(d)]
+    for e in unreadable:
         say.warn(f"skipped unreadable image: {e}")
     size_r = _check_sizes(dets_r, "RGB")
     size_t = _check_sizes(dets_t, "thermal")
+    if board.type == "circles":  # one labelling for both cameras' views (a symmetric grid's 180° ambiguity)
+        both = consistent_labels([*dets_r.values(), *dets_t.values()], board)
+        n = len(dets_r)
+        dets_r = dict(zip(dets_r, both[:n], strict=True))
+        dets_t = dict(zip(dets_t, both[n:], strict=True))
 
     ic = opts.include_centres
     rgb, res_r = _camera(dets_r, board, opts.model_rgb, given_rgb, opts.rgb_camera, "RGB", size_r, ic)
     thermal, res_t = _camera(dets_t, board, opts.model_thermal, given_th, opts.thermal_camera, "thermal", size_t, ic)
+    if board.type == "circles":  # the rig's correspondences from unbiased circle centres too
+        _unbias(dets_r, res_r, board)
+        _unbias(dets_t, res_t, board)
     for res in (res_r, res_t):
         if res is not None:
             say.log(res.summary())
@@ -389,5 +415,17 @@ def prepare_calibration(options: PrepOptions | None = None, *, log: _Say | None 
                              "thermal": str(opts.thermal or opts.rgb) if opts.rgb else None,
                              "manifest": str(opts.manifest) if opts.manifest else None,
                              "pairs": len(pairing.pairs), "unpaired": [str(p) for p in pairing.unpaired]}
+    verdict = _verdict(calib, res_r, res_t, pts, board)
     return PrepResult(calib, result, pairing, res_r, res_t, pts, checks, [Path(f) for f in inputs],
-                      notices=say.notices, warnings=report_warnings(calib))
+                      notices=say.notices, warnings=report_warnings(calib), verdict=verdict, unreadable=unreadable)
+
+
+def _verdict(calib: RigCalibration, res_r: CameraCalibrationResult | None, res_t: CameraCalibrationResult | None,
+             pts: list[PairPoints], board: Board) -> Verdict:
+    """The rig's quality verdict (stored in ``calib.extra["quality"]``): each camera's own verdict (a given
+    camera's from its file, when it has one) and the rig's evidence."""
+    cams = {name: res.verdict if res is not None else cam.extra.get("quality")
+            for name, res, cam in (("rgb", res_r, calib.rgb), ("thermal", res_t, calib.thermal))}
+    verdict = rig_verdict(calib, cams, pts, board)
+    calib.extra["quality"] = verdict.to_dict()
+    return verdict

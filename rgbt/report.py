@@ -13,7 +13,8 @@ a plot is drawn):
   (distance on a linear axis with the check scenes, outlier views flagged, points per cell as a heat map).
 - ``overlay.png``: the sample pair's RGB warped into the thermal frame, as a checkerboard and as an
   edge blend (``cv2.remap``; the per-sample torch warp lives in ``rgbt.warp``).
-- ``report.txt``: the summary table, the cameras' intrinsics and the warnings.
+- ``report.txt``: the quality verdict (rig and each camera, with its evidence), the summary table, the cameras'
+  intrinsics and the warnings.
 
 The per-point errors the scatter plot draws live in ``calibration.errors.json`` beside the calibration
 (``rgbt.sidecar``); without it the plots draw from what ``calibration.json`` holds.
@@ -30,6 +31,7 @@ import numpy as np
 
 from rgbt.calibration import RigCalibration, homography_from_extrinsics, load_calibration
 from rgbt.errors import CalibrationError, PlotDependencyError
+from rgbt.intrinsics.quality import calibration_quality, format_quality
 from rgbt.io import ImageReadError, read_image
 from rgbt.report_plots import figure as _figure
 from rgbt.report_plots import intrinsics_lines, plot_by_distance, plot_coverage, plot_per_view
@@ -74,6 +76,11 @@ def report_warnings(calib: RigCalibration) -> list[str]:
     """Plain-words warnings about what makes this calibration weak (empty when nothing stands out)."""
     err = calib.errors or {}
     out: list[str] = []
+    quality = (calib.extra or {}).get("quality")
+    if isinstance(quality, dict) and quality.get("status") in ("poor", "failed"):
+        forced = " (written with --force)" if quality.get("forced") else ""
+        out.append(f"The quality check says {quality['status']}{forced}: " + "; ".join(quality.get("reasons") or [])
+                   + ".")
     ext = err.get("extrinsics") or {}
     n_pairs = len(ext.get("inlier_pairs") or [])
     if calib.extrinsics is None:
@@ -343,8 +350,12 @@ def write_report(calibration: str | Path | RigCalibration, out_dir: str | Path, 
     if note:
         notes.append(note)
     warnings = report_warnings(calib)
-    text = [f"rgbt calibration report: {calib.source or 'calibration'}", "", format_summary(calib), "",
-            *intrinsics_lines(calib), ""]
+    text = [f"rgbt calibration report: {calib.source or 'calibration'}", ""]
+    records = calibration_quality(calib)
+    for key in ("rig", "rgb", "thermal"):
+        if key in records or key == "rig":
+            text += format_quality(records.get(key), "" if key == "rig" else f"the {key} camera")
+    text += ["", format_summary(calib), "", *intrinsics_lines(calib), ""]
     text += ["warnings:", *[f"- {w}" for w in warnings]] if warnings else ["no warnings"]
     if notes:
         text += ["", *notes]

@@ -21,6 +21,7 @@ from rgbt.calibration import CameraModel, RigCalibration, load_calibration, save
 from rgbt.cli import main as cli_main
 from rgbt.dataset import RGBTDataset
 from rgbt.intrinsics import CameraCalibrationResult, save_camera
+from rgbt.intrinsics.conics import board_circle_radius, projected_centroids
 from rgbt.rig import PairPoints, match_keypoints
 from rgbt.synthetic import SyntheticRig, facade_board, generate_dataset, load_ground_truth, make_rig, rotation_matrix
 
@@ -677,3 +678,144 @@ def _write_pair(out: Path, name: str, view) -> dict:
     cv2.imwrite(str(rgb), cv2.cvtColor(view.rgb, cv2.COLOR_RGB2BGR))
     cv2.imwrite(str(th), view.thermal)
     return {"rgb": str(rgb), "thermal": str(th)}
+
+
+# --- circle grids as photographed, unbiased centres (issue 9; tests/test_detect_points_circles_grid.py,
+# tests/test_intrinsics_conics.py) ------------------------------------------------------------------------
+# the shared real set's board: a 4 x 3 symmetric grid, diameter 0.78 of the spacing
+BIG_CIRCLES = Board(rows=3, cols=4, type="circles", spacing_m=0.09, extra={"circle_diameter_m": 0.07})
+# like the held-out thermal set: diameter 2/3 of the spacing
+THERMAL_CIRCLES = Board(rows=3, cols=4, type="circles", spacing_m=0.09, extra={"circle_diameter_m": 0.06})
+ASYM_CIRCLES = Board(rows=7, cols=3, type="circles", spacing_m=0.03, symmetric=False,
+                     extra={"circle_diameter_m": 0.03})  # diameter 0.71 of the nearest-neighbour spacing
+
+
+def circle_rig(board: Board, seed: int = 0, k1: float = -0.45, k2: float = 0.2, thermal_ink: str = "hot",
+               rgb_size: tuple[int, int] = (320, 240), **kw) -> SyntheticRig:
+    """A rig whose thermal camera has strong barrel distortion (k1, k2; fx = 0.69 of the width, as the
+    held-out thermal circle set), for circle-grid views; a small RGB image by default (rendered, unused)."""
+    return make_rig(seed, rgb_size=rgb_size, thermal_focal=(0.69, 0.69), thermal_dist=(k1, k2), board=board,
+                    thermal_ink=thermal_ink, **kw)
+
+
+def circle_views(rig: SyntheticRig, board: Board, n: int, seed: int = 1, fill=(0.4, 0.8), camera="thermal", **kw):
+    """``n`` rendered views with the board close to ``camera`` (every circle in view), and their poses."""
+    poses = rig.filling_poses(n, seed=seed, camera=camera, fill=fill, board=board, **kw)
+    return [rig.render_board_view(p, 100 * seed + i, board=board) for i, p in enumerate(poses)], poses
+
+
+def true_centroids(rig: SyntheticRig, board: Board, camera: str, pose, keys) -> np.ndarray:
+    """Exact area centroids (M, 2) of the imaged circles ``keys`` (what a detector should measure)."""
+    R, t = rig.to_camera(camera, *pose)
+    _c, cen, _a, _ = projected_centroids(board, keys, rig.camera(camera), cv2.Rodrigues(R)[0], t,
+                                         board_circle_radius(board))
+    return cen
+
+
+# ---- ray/layouts work: crafted shards whose pickles would leave a marker file, Ray test helpers
+class MarkerPayload:
+    """Pickles as ``Path(marker).touch()``: a reader that unpickles it leaves the marker file behind."""
+
+    def __init__(self, marker: Path):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (Path.touch, (Path(self.marker),))
+
+
+def crafted_shard(path: Path, marker: Path, kind: str = "npy") -> Path:
+    """A shard shaped like rgbt's (KEY.rgb.npy, KEY.thermal.npy, KEY.json) whose array member carries a pickle.
+
+    ``kind="npy"``: ``rgb.npy`` is an object array (a pickle inside the .npy); ``"pth"``: a v1
+    ``image.pth`` member holding the payload (torch.save).
+    """
+    import io
+
+    buf = io.BytesIO()
+    if kind == "npy":
+        arr = np.empty(1, dtype=object)
+        arr[0] = MarkerPayload(marker)
+        np.save(buf, arr, allow_pickle=True)
+        name = "x.rgb.npy"
+    else:
+        torch.save({"image": MarkerPayload(marker)}, buf)
+        name = "x.image.pth"
+    thermal = io.BytesIO()
+    np.save(thermal, np.zeros((2, 3), np.uint8))
+    meta = b'{"encoding": {"rgb": {"dtype": "uint8", "offset": 0, "divisor": 255}, "thermal": {"dtype": "uint8", ' \
+           b'"offset": 0, "divisor": 255}}}'
+    return make_tar(path, {name: buf.getvalue(), "x.thermal.npy": thermal.getvalue(), "x.json": meta})
+
+
+class KillOnceDataset(torch.utils.data.Dataset):
+    """The same dataset (same plan); at index ``at`` the first process to get there kills itself (SIGKILL).
+
+    ``marker`` (created just before) says it happened; later attempts (a retried Ray task) read normally.
+    """
+
+    def __init__(self, ds, at: int, marker: Path):
+        self._ds, self._at, self._marker = ds, at, Path(marker)
+
+    def __getattr__(self, name):
+        if "_ds" not in self.__dict__:  # while unpickling (a Ray worker): no attributes yet
+            raise AttributeError(name)
+        return getattr(self.__dict__["_ds"], name)
+
+    def __len__(self):
+        return len(self._ds)
+
+    def __getitem__(self, i):
+        if i == self._at and not self._marker.exists():
+            self._marker.write_text(str(os.getpid()))
+            os.kill(os.getpid(), 9)
+        return self._ds[i]
+
+
+class PausingDataset(PausedDataset):
+    """``PausedDataset`` that also unpickles in a Ray worker (no attribute lookups before its state is set)."""
+
+    def __getattr__(self, name):
+        if "_ds" not in self.__dict__:
+            raise AttributeError(name)
+        return getattr(self.__dict__["_ds"], name)
+
+
+# --- geometry per sample (issue 12: DJI XMP, planes, depth, registration score) ---------------------------------
+from rgbt.synthetic_ground import warp_errors  # noqa: E402 - this block's own import
+
+
+def realdata_path(*parts: str) -> Path | None:
+    """A file of the shared real data (``$RGBT_REALDATA``, else ../shared/realdata beside the checkout, else
+    /work/shared/realdata), or None when it is absent."""
+    roots = [Path(os.environ["RGBT_REALDATA"])] if os.environ.get("RGBT_REALDATA") else []
+    here = Path(__file__).resolve().parents[1]
+    roots += [here.parent / "shared" / "realdata", here.parents[1] / "shared" / "realdata"]
+    for r in roots:
+        if (r.joinpath(*parts)).is_file():
+            return r.joinpath(*parts)
+    return None
+
+
+_GEOM_RIGS: dict[tuple, SyntheticRig] = {}
+
+
+def geometry_rig(seed: int = 0, rgb_size: tuple[int, int] = (960, 720), thermal_size: tuple[int, int] = (640, 512),
+                 baseline_m: float = 0.06) -> SyntheticRig:
+    """A synthetic rig for the per-sample geometry tests (cached): 6 cm baseline unless given."""
+    key = (seed, rgb_size, thermal_size, baseline_m)
+    if key not in _GEOM_RIGS:
+        _GEOM_RIGS[key] = make_rig(seed=seed, rgb_size=rgb_size, thermal_size=thermal_size, baseline_m=baseline_m)
+    return _GEOM_RIGS[key]
+
+
+def truth_errors(rig: SyntheticRig, scene, warp, **geometry) -> tuple[np.ndarray, np.ndarray]:
+    """Per truth point of a ``rgbt.synthetic_ground`` scene: output-pixel error of ``warp`` with ``plane=`` or
+    ``depth=`` (or its own geometry), and the thermal output row of each point used."""
+    m, ok = warp.rgb_sample_points(**geometry)
+    err, idx = warp_errors(rig, scene, m.double().numpy(), ok.numpy())
+    rows = rig.thermal.undistort_points(scene.thermal_uv[idx])[:, 1]
+    return err, rows
+
+
+def rms_of(err: np.ndarray) -> float:
+    return float(np.sqrt((np.linalg.norm(err, axis=1) ** 2).mean()))
