@@ -119,17 +119,29 @@ def hidden_files(out: Path) -> list[Path]:
     return [p for p in out.rglob(".*") if p.name != ".lock"]
 
 
-class InterruptedDataset(torch.utils.data.Dataset):
-    """The same dataset (same plan), but it raises at one index, or kills its own process there."""
+class WrappedDataset(torch.utils.data.Dataset):
+    """A dataset that passes everything (attributes, length, samples) to the one it wraps: the base of the test
+    datasets that misbehave at one index (``_at``)."""
 
-    def __init__(self, ds, at: int, kill: bool = False):
-        self._ds, self._at, self._kill = ds, at, kill
+    def __init__(self, ds, at: int):
+        self._ds, self._at = ds, at
 
     def __getattr__(self, name):
         return getattr(self.__dict__["_ds"], name)
 
     def __len__(self):
         return len(self._ds)
+
+    def __getitem__(self, i):
+        return self._ds[i]
+
+
+class InterruptedDataset(WrappedDataset):
+    """The same dataset (same plan), but it raises at one index, or kills its own process there."""
+
+    def __init__(self, ds, at: int, kill: bool = False):
+        super().__init__(ds, at)
+        self._kill = kill
 
     def __getitem__(self, i):
         if i == self._at:
@@ -507,17 +519,12 @@ def upright(board, res) -> float:
 
 
 # ---- shards/dataset work: an export that pauses mid-shard, hand-made tars
-class PausedDataset(torch.utils.data.Dataset):
+class PausedDataset(WrappedDataset):
     """The same dataset (same plan); at one index it writes ``ready`` (its pid) and waits until ``go`` exists."""
 
     def __init__(self, ds, at: int, ready: Path, go: Path):
-        self._ds, self._at, self._ready, self._go = ds, at, Path(ready), Path(go)
-
-    def __getattr__(self, name):
-        return getattr(self.__dict__["_ds"], name)
-
-    def __len__(self):
-        return len(self._ds)
+        super().__init__(ds, at)
+        self._ready, self._go = Path(ready), Path(go)
 
     def __getitem__(self, i):
         if i == self._at:

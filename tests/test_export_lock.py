@@ -11,8 +11,8 @@ import sys
 from pathlib import Path
 
 import pytest
-import torch
 from helpers import (
+    WrappedDataset,
     export_data,
     export_source,
     folder_snapshot,
@@ -143,17 +143,8 @@ def test_jobs_of_one_plan_with_disjoint_shards_run_side_by_side(data, tmp_path):
     assert export_dataset(ds, out, samples_per_shard=1, resume=True, progress=False).complete
 
 
-class _CtrlC(torch.utils.data.Dataset):
+class _CtrlC(WrappedDataset):
     """Ctrl-C while reading sample ``at``."""
-
-    def __init__(self, ds, at):
-        self._ds, self._at = ds, at
-
-    def __getattr__(self, name):
-        return getattr(self.__dict__["_ds"], name)
-
-    def __len__(self):
-        return len(self._ds)
 
     def __getitem__(self, i):
         if i == self._at:

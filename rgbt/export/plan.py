@@ -66,3 +66,11 @@ def _plan_of(dataset: Any, inputs: list[dict[str, Any]], samples_per_shard: int,
         "settings": settings, "inputs": inputs,
         "skipped_inputs": [dict(s, stage=s.get("stage", "pairing")) for s in skipped_inputs],
     }
+
+
+def refuse_finished(where: Any, done_mine: Sequence[int], resume: bool, overwrite: bool) -> None:
+    """Refuse to write over this job's finished shards unless ``--resume`` (keep them) or ``--overwrite``."""
+    if done_mine and not (resume or overwrite):
+        names = ", ".join(SHARD_PATTERN.format(k) for k in done_mine[:3]) + (", ..." if len(done_mine) > 3 else "")
+        raise ExportError(f"{where}: already holds {len(done_mine)} finished shard(s) of this export ({names}); "
+                          "pass --resume to keep them and write the rest, or --overwrite to write them again")

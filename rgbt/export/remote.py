@@ -15,7 +15,7 @@ from typing import Any
 from rgbt.calibration import save_calibration
 from rgbt.errors import ExportError
 from rgbt.export.manifest import _manifest_of
-from rgbt.export.plan import SHARD_PATTERN, _dumps
+from rgbt.export.plan import SHARD_PATTERN, _dumps, refuse_finished
 from rgbt.export.store import _Store
 from rgbt.export.urls import is_url
 from rgbt.utils import jsonable
@@ -49,10 +49,7 @@ def _prepare_store(store: _Store, plan: dict[str, Any], mine: list[int], num_sha
                           "replace it")
     finished = _finished_in(records, tars, plan["plan_hash"])
     done_mine = [k for k in mine if k in finished]
-    if done_mine and not (resume or overwrite):
-        names = ", ".join(SHARD_PATTERN.format(k) for k in done_mine[:3]) + (", ..." if len(done_mine) > 3 else "")
-        raise ExportError(f"{store.url}: already holds {len(done_mine)} finished shard(s) of this export ({names}); "
-                          "pass --resume to keep them and write the rest, or --overwrite to write them again")
+    refuse_finished(store.url, done_mine, resume, overwrite)
     if resume:
         for k in list(done_mine):
             name = SHARD_PATTERN.format(k)

@@ -26,7 +26,7 @@ from rgbt.export.folder import _existing, _finished, _mismatch, _read_json
 from rgbt.export.inputs import _describe_inputs, _strict
 from rgbt.export.lock import job_lock
 from rgbt.export.manifest import write_manifest
-from rgbt.export.plan import _TMP_RE, SHARD_PATTERN, _dumps, _plan_of, _shard_range, shards_of_job
+from rgbt.export.plan import _TMP_RE, SHARD_PATTERN, _dumps, _plan_of, _shard_range, refuse_finished, shards_of_job
 from rgbt.export.remote import _prepare_store, _store_of, _write_store_plan_files, write_store_manifest
 from rgbt.export.shard import _publish, _save_record, _write_shard
 from rgbt.export.store import _Store
@@ -263,10 +263,7 @@ def _prepare_folder(out: Path, plan: dict[str, Any], mine: list[int], num_shards
                 else "shards or a manifest not written by this export")
         raise ExportError(f"{out}: holds {what}; choose another output folder, or pass --overwrite to replace it")
     done_mine = [k for k in mine if _finished(out, k, records.get(k), plan["plan_hash"])]
-    if done_mine and not (resume or overwrite):
-        names = ", ".join(SHARD_PATTERN.format(k) for k in done_mine[:3]) + (", ..." if len(done_mine) > 3 else "")
-        raise ExportError(f"{out}: already holds {len(done_mine)} finished shard(s) of this export ({names}); "
-                          "pass --resume to keep them and write the rest, or --overwrite to write them again")
+    refuse_finished(out, done_mine, resume, overwrite)
     if resume:
         for k in list(done_mine):
             name = SHARD_PATTERN.format(k)
