@@ -18,7 +18,7 @@ def test_cli_calibrates_a_folder_and_skips_a_bad_image(flight_dir, flight_truth,
     rc = main(["calibrate-camera", "--board", str(flight_dir / "board.yaml"), "--images", str(images),
                "--out", str(out), "--camera", "thermal", "--no-progress"])
     text = capsys.readouterr().out
-    assert rc == 0
+    assert rc == 3  # written, but an image was skipped (issue 10: the documented "something was skipped" code)
     assert "view_000.png" in text and "view_007.png" in text and "rms px" in text
     assert "broken.png" in text and "unreadable" in text
     assert f"wrote {out}" in text

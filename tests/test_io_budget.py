@@ -99,6 +99,13 @@ def test_bombs_are_refused_naming_file_size_and_limit(bombs, bomb, reader):
 _PROBE = r"""
 import json, resource, sys
 from pathlib import Path
+def peak_mb():
+    # VmHWM: this process image's peak RSS. ru_maxrss is not: Linux carries it over fork + exec, so a child
+    # of a big pytest process starts at the parent's RSS.
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))  # a regression dies here instead of swapping
 from rgbt.io import ImageBudgetError, check_pixel_budget, decode_image, read_image, read_thermal
 p = Path(sys.argv[1])
@@ -113,7 +120,7 @@ for name, call in calls:
         msg = None
     except ImageBudgetError as e:
         msg = str(e)
-    out.append({"reader": name, "message": msg, "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024})
+    out.append({"reader": name, "message": msg, "maxrss_mb": peak_mb()})
 print(json.dumps(out))
 """
 
@@ -138,10 +145,17 @@ def test_bomb_peak_memory_in_a_subprocess(bombs, bomb):
 
 _DETECT = r"""
 import resource, sys
+def peak_mb():
+    # VmHWM: this process image's peak RSS. ru_maxrss is not: Linux carries it over fork + exec, so a child
+    # of a big pytest process starts at the parent's RSS.
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
 from rgbt.cli import main
 rc = main(["detect", "--board", sys.argv[1], *sys.argv[2:], "--no-progress"])
-print("maxrss_mb", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, file=sys.stderr)
+print("maxrss_mb", peak_mb(), file=sys.stderr)
 """
 
 
