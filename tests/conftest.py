@@ -56,6 +56,14 @@ def thermal_radtan(rig, views_by_camera):
                             name="thermal")
 
 
+# --- export: the small rendered flight every export test file reads (clean/ and dirty/ copies)
+@pytest.fixture(scope="session")
+def data(tmp_path_factory) -> Path:
+    from helpers import export_data
+
+    return export_data(tmp_path_factory)
+
+
 # --- rig/pairing/pipeline
 @pytest.fixture(scope="session")
 def exact0(rig):

@@ -11,16 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import REPO, export_data, export_source, hidden_files
+from helpers import REPO, export_source, hidden_files
 
 from rgbt.cli import main
 from rgbt.dataset import RGBTDataset
 from rgbt.export import iter_shards, load_shard, read_manifest
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 def test_cli_skips_bad_inputs_names_them_and_exits_3(data, tmp_path, capsys):

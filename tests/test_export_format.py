@@ -11,18 +11,13 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from helpers import export_data, export_source, make_tar, shard_shas
+from helpers import export_source, make_tar, shard_shas
 
 from rgbt.dataset import RGBTDataset
 from rgbt.export import FORMAT_VERSION, decode_sample, export_dataset, iter_shards, load_shard, read_export_manifest
 from rgbt.export.writer import _MTIME
 
 RGB_TOL = 0.5 / 255 + 1e-6
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")

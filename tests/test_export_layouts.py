@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from helpers import export_data, export_source
+from helpers import export_source
 from PIL import Image
 
 from rgbt.cli import main
@@ -16,11 +16,6 @@ from rgbt.errors import ExportError
 from rgbt.export import assign_splits, export_layout, parse_split
 
 TOL = 0.5 / 255 + 1e-6
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 from helpers import (
     WrappedDataset,
-    export_data,
     export_source,
     folder_snapshot,
     hidden_files,
@@ -26,11 +25,6 @@ from rgbt.cli import main
 from rgbt.errors import ExportError, ExportLockedError
 from rgbt.export import export_dataset, read_manifest
 from rgbt.export.lock import _proc_start
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 def _dead_pid() -> int:

@@ -14,7 +14,6 @@ import pytest
 from helpers import (
     KillOnceDataset,
     crafted_shard,
-    export_data,
     export_source,
     hidden_files,
     shard_shas,
@@ -27,11 +26,6 @@ from rgbt.export import decode_sample, export_dataset, read_export_manifest, sha
 from rgbt.export.distributed import MAX_RETRIES  # noqa: E402
 
 TESTS = Path(__file__).resolve().parent
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import REPO, export_data, hidden_files, shard_shas, six_samples
+from helpers import REPO, hidden_files, shard_shas, six_samples
 
 ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'rgbt[ray]')")
 
@@ -94,11 +94,6 @@ def cluster(tmp_path_factory):
         yield address
     finally:
         _stop(procs)
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 @pytest.fixture

@@ -9,12 +9,11 @@ from __future__ import annotations
 import io
 import json
 import tarfile
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from helpers import export_data, export_source
+from helpers import export_source
 
 from rgbt.export import (
     ExportError,
@@ -25,11 +24,6 @@ from rgbt.export import (
     read_manifest,
     shard_paths,
 )
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 def test_read_back_with_tarfile_webdataset_and_iter_shards(data, tmp_path):

@@ -4,21 +4,15 @@ from __future__ import annotations
 
 import io
 import os
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 import torch
-from helpers import export_data, export_source, make_tar
+from helpers import export_source, make_tar
 
 from rgbt.errors import ExportError, ShardError
 from rgbt.export import decode_sample, export_dataset, iter_shards, load_shard
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 def _tensor_bytes(t: torch.Tensor) -> bytes:

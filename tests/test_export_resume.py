@@ -11,7 +11,6 @@ import pytest
 from helpers import (
     REPO,
     InterruptedDataset,
-    export_data,
     export_source,
     hidden_files,
     sha256_of,
@@ -21,11 +20,6 @@ from helpers import (
 
 from rgbt.cli import main
 from rgbt.export import ExportError, export_dataset, iter_shards, read_manifest
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 # ---------------------------------------------------------------------------------------------- never destroy

@@ -8,19 +8,13 @@ from __future__ import annotations
 
 import io
 import tarfile
-from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import crafted_shard, export_data, export_source
+from helpers import crafted_shard, export_source
 
 from rgbt.errors import ShardError
 from rgbt.export import decode_sample, export_dataset, iter_shards, load_shard, shard_pipeline
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 @pytest.mark.parametrize("kind", ["npy", "pth"])

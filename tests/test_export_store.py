@@ -6,20 +6,13 @@ resume keeping finished shards, and ``shard_pipeline`` reading the folder by its
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
-from helpers import export_data, export_source, shard_shas, six_samples
+from helpers import export_source, shard_shas, six_samples
 
 from rgbt.errors import ExportError
 from rgbt.export import export_dataset, shard_pipeline
 
 fsspec = pytest.importorskip("fsspec", reason="fsspec is not installed (pip install 'rgbt[fsspec]')")
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 @pytest.fixture

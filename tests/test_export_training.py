@@ -6,17 +6,12 @@ from pathlib import Path
 
 import pytest
 import torch
-from helpers import export_data, export_source
+from helpers import export_source
 
 from rgbt.dataset import RGBTDataset
 from rgbt.export import export_dataset, shard_pipeline, shard_urls
 
 pytest.importorskip("webdataset", reason="webdataset is not installed (pip install 'rgbt[webdataset]')")
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")

@@ -5,18 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from helpers import export_data, export_source, sha256_of, shard_shas
+from helpers import export_source, sha256_of, shard_shas
 
 from rgbt.cli import main
 from rgbt.errors import ExportError, ShardChecksumError, ShardError
 from rgbt.export import export_dataset, iter_shards, load_shard, read_manifest, verify_export, write_manifest
 
 N = 3  # shards, one sample each
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 @pytest.fixture

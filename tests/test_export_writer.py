@@ -2,17 +2,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
-from helpers import export_data, export_source, shard_shas
+from helpers import export_source, shard_shas
 
 from rgbt.export import ExportError, export_dataset
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    return export_data(tmp_path_factory)
 
 
 def test_workers_write_the_same_shards(data, tmp_path):
