@@ -362,8 +362,7 @@ class RGBTDataset(torch.utils.data.Dataset):
         self.on_error = on_error
         self._skips = _SkipLog(skip_log_dir) if on_error == "skip" else None
         self._bad: dict[int, str] = {}  # indices this process found unreadable (on_error="skip"), with the reason
-        self.geometry = geometry
-        self.score = score
+        self.geometry, self.score, self.depth_dir, self.depth_scale = geometry, score, depth_dir, depth_scale
         self._geometry = SampleGeometry(geometry, n=len(self.samples), depth_dir=depth_dir, depth_scale=depth_scale,
                                         any_depth=any(s.depth is not None for s in self.samples))
 

@@ -12,6 +12,7 @@ from rgbt.export.distributed import ENGINES
 from rgbt.export.encode import IMAGE_DTYPES
 from rgbt.export.layouts import LAYOUTS, export_layout, parse_split
 from rgbt.export.urls import is_url, local_path
+from rgbt.sample_geometry import GEOMETRIES
 
 
 def _path(text: str) -> Path:
@@ -31,7 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src.add_argument("--thermal", type=_path, help="folder of thermal images")
     src.add_argument("--masks", type=_path, help="folder of label masks named like the pairs (optional)")
     src.add_argument("--manifest", type=_path,
-                     help="CSV with columns rgb, thermal[, mask][, distance_m] instead of the folders")
+                     help="CSV with columns rgb, thermal[, mask][, distance_m][, plane_normal][, depth] instead of "
+                     "the folders")
     src.add_argument("--calibration", type=_path, required=True, help="calibration JSON from `rgbt calibrate`")
     src.add_argument("--distance-m", type=float, default=None,
                      help="plane distance for the homography in metres (default: the calibration's)")
@@ -41,6 +43,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      help="camera whose raw images the masks were drawn on (default thermal)")
     src.add_argument("--ignore-index", type=int, default=255,
                      help="mask label of pixels outside the valid region, 0..65535 (default 255)")
+    geo = p.add_argument_group("geometry per sample and registration score")
+    geo.add_argument("--geometry", choices=GEOMETRIES, default="fixed",
+                     help="fixed (default: one plane at --distance-m for every pair), metadata (each pair's ground "
+                     "or laser-range plane from its DJI XMP; pairs without it fall back to fixed, noted in the "
+                     "manifest) or manifest (the CSV's distance_m / plane_normal columns)")
+    geo.add_argument("--depth-dir", type=_path, default=None,
+                     help="depth images registered to the RGB camera, named like the pairs (uint16 mm or float m): "
+                     "each pixel warped through its own depth; pixels without depth are not valid")
+    geo.add_argument("--depth-scale", type=float, default=None,
+                     help="metres per depth count (default: 0.001 for 16-bit files, 1 for float files)")
+    geo.add_argument("--score", action="store_true",
+                     help="score each sample's registration (edge alignment, residual shift; about 0.1 s per "
+                     "640x512 sample) into its json and the manifest, and draw OUT/scores.png")
+    geo.add_argument("--min-score", type=float, default=None, metavar="S",
+                     help="leave out samples whose registration score is below S (0..1; implies --score): they "
+                     "are listed with their score and the exit code is 3")
     out = p.add_argument_group("output")
     out.add_argument("--out", type=_out, required=True,
                      help="output folder for the shards and manifest.json: a path, file:// URL, or an fsspec URL "
@@ -95,7 +113,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    kwargs = {"mask_frame": args.mask_frame, "ignore_index": args.ignore_index}
+    kwargs = {"mask_frame": args.mask_frame, "ignore_index": args.ignore_index, "geometry": args.geometry,
+              "depth_dir": args.depth_dir, "depth_scale": args.depth_scale}
     if args.thermal_range is not None:
         kwargs["thermal_range"] = tuple(args.thermal_range)
     dataset, skipped_inputs = dataset_for_export(
@@ -110,7 +129,8 @@ def run(args: argparse.Namespace) -> int:
         dataset, args.out, samples_per_shard=args.samples_per_shard, num_shards=args.num_shards,
         shard_index=args.shard_index, workers=args.workers, resume=args.resume, overwrite=args.overwrite,
         dtype=args.dtype, skipped_inputs=skipped_inputs, calibration_source=args.calibration,
-        progress=not args.quiet, engine=args.engine, ray_address=args.ray_address)
+        progress=not args.quiet, engine=args.engine, ray_address=args.ray_address, score=args.score,
+        min_score=args.min_score)
 
     written = len(result.shards_written)
     mb = result.bytes_written / 1e6
@@ -119,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
           + (f"; kept {len(result.shards_resumed)} finished shard(s)" if result.shards_resumed else ""))
     state = "complete" if result.complete else "not complete yet (other jobs' shards are missing)"
     print(f"manifest: {result.manifest} ({state})")
+    if result.registration is not None:
+        print(_scores_line(result.registration, result.score_plot))
     for note in result.notes:
         print(f"note: {note}", file=sys.stderr)
     _print_skipped(result.skipped)
@@ -127,9 +149,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_layout(args: argparse.Namespace, dataset, skipped_inputs) -> int:
     """``--format mfnet|cmx``: the folder layout of those model repos."""
-    if args.engine != "local" or args.num_shards != 1 or args.resume:
-        raise ExportError(f"--format {args.format} writes one folder in this process: --engine ray, --num-shards "
-                          "and --resume are for the webdataset shards")
+    if args.engine != "local" or args.num_shards != 1 or args.resume or args.score or args.min_score is not None:
+        raise ExportError(f"--format {args.format} writes one folder in this process: --engine ray, --num-shards, "
+                          "--resume, --score and --min-score are for the webdataset shards")
     split = parse_split(args.split) if args.split is not None else None
     result = export_layout(dataset, args.out, format=args.format, split=split, seed=args.seed,
                            overwrite=args.overwrite, skipped_inputs=skipped_inputs, progress=not args.quiet)
@@ -137,6 +159,16 @@ def _run_layout(args: argparse.Namespace, dataset, skipped_inputs) -> int:
     print(f"{result.out_dir}: wrote {result.samples_written} sample(s) as {args.format} ({counts})")
     _print_skipped(result.skipped)
     return result.exit_code
+
+
+def _scores_line(reg: dict, plot: object) -> str:
+    """``scores: 12 sample(s), median 0.95 (0.41 .. 0.97); 2 below 0.30 left out; plot OUT/scores.png``."""
+    if reg["median"] is None:
+        return f"scores: {reg['scored']} sample(s), none with edges to score"
+    line = f"scores: {reg['scored']} sample(s), median {reg['median']:.2f} ({reg['min']:.2f} .. {reg['max']:.2f})"
+    if reg.get("min_score") is not None:
+        line += f"; {reg['left_out']} below {reg['min_score']:.2f} left out"
+    return line + (f"; plot {plot}" if plot is not None else "; no plot (matplotlib missing)")
 
 
 def _print_skipped(skipped: list) -> None:

@@ -1,4 +1,4 @@
-"""``rgbt report``: plots and plain-words warnings for a calibration file."""
+"""``rgbt report``: plots and plain-words warnings for a calibration file; the score plot of an export folder."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ from pathlib import Path
 
 from rgbt.calibration import load_calibration
 from rgbt.errors import PlotDependencyError, UserError
+from rgbt.export.manifest import read_export_manifest
+from rgbt.export.scores import SCORE_PLOT, plot_scores, score_summary
 from rgbt.report import report_warnings, write_report
 from rgbt.report_html import write_html_report
 
@@ -20,9 +22,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "per homography), errors_by_distance.png (per pair error vs board distance), per_view_rms.png (each "
         "camera's reprojection RMS per view), coverage.png (where the board was seen in each image), "
         "overlay.png (the sample pair's RGB warped onto the thermal image, checkerboard and edge blend) and "
-        "report.txt (summary table and plain-words warnings). Needs matplotlib (pip install 'rgbt[plots]').",
+        "report.txt (summary table and plain-words warnings). Given an export folder instead (one written by "
+        "`rgbt export --score` or --min-score), write scores.png: the distribution of its samples' registration "
+        "scores, the --min-score line, the left-out samples in red. Needs matplotlib (pip install 'rgbt[plots]').",
     )
-    p.add_argument("calibration", type=Path, help="calibration file written by 'rgbt calibrate'")
+    p.add_argument("calibration", type=Path,
+                   help="calibration file written by 'rgbt calibrate', or an export folder (its manifest.json)")
     p.add_argument("--out", required=True, type=Path, help="folder for the report (created if missing)")
     p.add_argument("--rgb-image", type=Path, help="RGB image for the overlay (default: the sample pair in the file)")
     p.add_argument("--thermal-image", type=Path, help="thermal image for the overlay (with --rgb-image)")
@@ -43,6 +48,8 @@ def write_report_or_explain(calibration: Path, out: Path, rgb_image: Path | None
 
 def run(args: argparse.Namespace) -> int:
     """``rgbt report``: write the report, print its warnings and the files written."""
+    if args.calibration.is_dir():
+        return _export_report(args.calibration, args.out)
     if (args.rgb_image is None) != (args.thermal_image is None):
         raise UserError("give both --rgb-image and --thermal-image, or neither")
     calib = load_calibration(args.calibration)
@@ -53,4 +60,23 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: {w}")
     for p in written:
         print(f"wrote {p}")
+    return 0
+
+
+def _export_report(folder: Path, out: Path) -> int:
+    """``rgbt report EXPORT_FOLDER --out DIR``: ``DIR/scores.png`` from the export's manifest."""
+    manifest = read_export_manifest(folder)
+    summary = score_summary(manifest)
+    if summary is None:
+        raise UserError(f"{folder}: this export has no registration scores; export with --score or --min-score")
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        plot_scores(manifest, out / SCORE_PLOT)
+    except PlotDependencyError as e:
+        raise UserError(str(e)) from None
+    floor = summary["min_score"]
+    print(f"{folder}: {summary['scored']} scored sample(s), median "
+          + (f"{summary['median']:.2f}" if summary["median"] is not None else "n/a")
+          + (f"; {summary['left_out']} below {floor:.2f} left out" if floor is not None else ""))
+    print(f"wrote {out / SCORE_PLOT}")
     return 0

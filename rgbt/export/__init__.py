@@ -42,7 +42,13 @@ export manifest), ``reader`` (reading back, ``verify=True``), ``verify`` (a fold
 ``run`` (``export_dataset``), ``shard`` (one shard and its record, on any engine), ``distributed`` (the
 Ray engine), ``urls`` (paths and URLs), ``store`` and ``remote`` (an export folder on an fsspec URL such
 as ``s3://``: shards uploaded whole, no job lock), ``training`` (``shard_pipeline``), ``layouts``
-(``export_layout``).
+(``export_layout``), ``scores`` (the registration scores of an export: the manifest's summary, ``scores.png``).
+
+Per-sample geometry (``RGBTDataset(geometry="metadata", depth_dir=...)``, ``rgbt export --geometry``): each
+sample's plane is in its json (``plane``, ``geometry``) and its manifest row (``distance_m``, ``plane_normal``,
+``plane_source``). ``score=True`` / ``min_score=S`` (``--score`` / ``--min-score S``) add each sample's
+registration score and residual shift (``score``, ``shift_px``), leave out the samples below ``S`` (skipped
+rows of stage ``"score"``, exit code 3) and draw ``OUT/scores.png``.
 """
 
 from rgbt.errors import ExportError
@@ -54,6 +60,7 @@ from rgbt.export.manifest import read_export_manifest, read_manifest, write_mani
 from rgbt.export.plan import EXPORT_SCHEMA, shards_of_job
 from rgbt.export.reader import decode_sample, iter_shards, load_shard, shard_paths
 from rgbt.export.run import ExportResult, export_dataset
+from rgbt.export.scores import plot_scores, score_summary
 from rgbt.export.training import shard_pipeline, shard_urls, to_training_sample
 from rgbt.export.urls import local_path
 from rgbt.export.verify import VerifyResult, verify_export
@@ -86,4 +93,6 @@ __all__ = [
     "shard_urls",
     "to_training_sample",
     "local_path",
+    "plot_scores",
+    "score_summary",
 ]

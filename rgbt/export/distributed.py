@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import rgbt
+from rgbt.export.encode import Scoring
 from rgbt.export.plan import _shard_range
 from rgbt.export.shard import write_one_shard
 from rgbt.export.store import _Store
@@ -46,7 +47,7 @@ _IN_WORKER: dict[str, tuple[Any, Any]] = {}  # this worker process's copy of the
 
 
 def _shard_task(refs: list[Any], out: str | _Store, k: int, plan_hash: str, samples_per_shard: int,
-                dtype: str) -> dict[str, Any]:
+                dtype: str, scoring: Scoring | None = None) -> dict[str, Any]:
     """One Ray task: write shard ``k`` and its record (a local path, or an fsspec store); returns the record.
 
     ``refs`` holds the object refs of the dataset and the input records (in a list, so Ray does not
@@ -60,7 +61,7 @@ def _shard_task(refs: list[Any], out: str | _Store, k: int, plan_hash: str, samp
         _IN_WORKER[key] = (ray.get(refs[0]), ray.get(refs[1]))
     dataset, inputs = _IN_WORKER[key]
     return write_one_shard(dataset, out if isinstance(out, _Store) else Path(out), k, inputs, plan_hash,
-                           samples_per_shard, dtype)
+                           samples_per_shard, dtype, scoring)
 
 
 def _runtime_env() -> dict[str, Any]:
@@ -92,7 +93,7 @@ def _cause(ray: Any, error: BaseException) -> BaseException:
 
 def _write_pending_ray(dataset: Any, out: Path | _Store, plan: dict[str, Any], inputs: list[dict[str, Any]],
                        pending: list[int], bar: Any, *, dtype: str, samples_per_shard: int,
-                       address: str | None) -> Iterator[dict[str, Any]]:
+                       address: str | None, scoring: Scoring | None = None) -> Iterator[dict[str, Any]]:
     """Write the ``pending`` shards as Ray tasks; yields each record (in shard order) once all are written.
 
     The progress bar advances by a shard's samples as each task finishes.
@@ -106,7 +107,7 @@ def _write_pending_ray(dataset: Any, out: Path | _Store, plan: dict[str, Any], i
         task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(_shard_task)
         shared = [ray.put(dataset), ray.put(inputs)]
         where = out if isinstance(out, _Store) else str(out)
-        refs = {task.remote(shared, where, k, plan["plan_hash"], samples_per_shard, dtype): k for k in pending}
+        refs = {task.remote(shared, where, k, plan["plan_hash"], samples_per_shard, dtype, scoring): k for k in pending}
         records: dict[int, dict[str, Any]] = {}
         try:
             while refs:

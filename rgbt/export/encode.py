@@ -8,12 +8,18 @@ floats. Each sample's ``json`` says how to get the dataset's float values back (
 ``value = (stored - offset) / divisor`` in float32, per member.
 
 ``_Encoder`` reads and encodes samples in DataLoader workers; a sample that cannot be read comes back as
-a reason, so the export skips it and names it instead of stopping.
+a reason, so the export skips it and names it instead of stopping. Each sample's geometry (``meta["plane"]``)
+and, when the export scores (``Scoring``), its registration score go into its manifest row; with a
+``min_score`` a sample scoring below it (or without a score: no edges inside ``valid``) comes back as a reason
+of stage ``"score"`` and is left out. The score (:func:`rgbt.score.registration_score`, about 0.1 s per
+640x512 sample on one thread) is computed only when asked, and a ``meta["registration"]`` already there
+(``RGBTDataset(score=True)``) is reused.
 """
 
 from __future__ import annotations
 
 import io
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -23,8 +29,9 @@ import numpy as np
 import torch
 
 from rgbt.export.plan import _dumps
+from rgbt.score import registration_score
 
-__all__ = ["FORMAT_VERSION", "IMAGE_DTYPES"]
+__all__ = ["FORMAT_VERSION", "IMAGE_DTYPES", "Scoring"]
 
 FORMAT_VERSION = 2  # 1: KEY.image.pth (torch.save of the float image); 2: KEY.rgb.npy + KEY.thermal.npy
 IMAGE_DTYPES = ("compact", "float32", "float16")
@@ -126,21 +133,65 @@ def _encode(sample: dict[str, Any], key: str, dtype: str) -> tuple[dict[str, byt
     return files, meta["encoding"]
 
 
+@dataclass(frozen=True)
+class Scoring:
+    """An export that scores its samples: each one's registration score and residual shift in its json and its
+    manifest row; ``min_score``: samples below it (or without a score) are left out, named with their score."""
+
+    min_score: float | None = None
+
+    def settings(self) -> dict[str, Any]:
+        """What the plan records (part of what identifies the export)."""
+        return {"score": True, "min_score": self.min_score}
+
+
 @dataclass
 class _Encoded:
     index: int
     files: dict[str, bytes] | None = None
     reason: str = ""
     encoding: dict[str, Any] | None = None
+    stage: str = "read"
+    row: dict[str, Any] | None = None  # the sample's manifest row entries: its plane, its score
+
+
+def _row_of(meta: dict[str, Any]) -> dict[str, Any]:
+    """A sample's manifest row entries from its meta: the plane used (distance, normal, source), its score."""
+    row: dict[str, Any] = {}
+    plane = meta.get("plane")
+    if isinstance(plane, dict):
+        row.update(distance_m=plane.get("distance_m"), plane_normal=plane.get("normal"),
+                   plane_source=plane.get("source"))
+    elif meta.get("distance_m") is not None:
+        row["distance_m"] = meta["distance_m"]
+    for key in ("geometry", "plane_note", "depth_path"):
+        if meta.get(key):
+            row[key] = meta[key]
+    reg = meta.get("registration")
+    if isinstance(reg, dict):
+        row.update(score=reg.get("score"), shift_px=reg.get("shift_px"))
+    return row
+
+
+def _below(score: float, min_score: float) -> str:
+    """The reason a sample is left out: ``"score 0.12 < 0.30"`` (digits enough to show it is below)."""
+    if not math.isfinite(score):
+        return f"no registration score (no edges inside the valid region) < {min_score:.2f}"
+    digits = 2
+    while round(score, digits) >= min_score and digits < 6:
+        digits += 1
+    return f"score {score:.{digits}f} < {min_score:.2f}"
 
 
 class _Encoder(torch.utils.data.Dataset):
-    """Reads and encodes samples (in DataLoader workers); a sample that cannot be read comes back as a reason."""
+    """Reads and encodes samples (in DataLoader workers); a sample that cannot be read, or that scores below
+    ``scoring.min_score``, comes back as a reason."""
 
-    def __init__(self, dataset: Any, keys: Sequence[str], dtype: str) -> None:
+    def __init__(self, dataset: Any, keys: Sequence[str], dtype: str, scoring: Scoring | None = None) -> None:
         self.dataset = dataset
         self.keys = list(keys)
         self.dtype = dtype
+        self.scoring = scoring
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -150,5 +201,14 @@ class _Encoder(torch.utils.data.Dataset):
             sample = self.dataset[i]
         except (OSError, ValueError) as e:  # ImageReadError, missing files, bad sizes: skip and name it
             return _Encoded(i, reason=str(e) or type(e).__name__)
+        if self.scoring is not None:
+            meta = sample["meta"] = dict(sample.get("meta") or {})
+            if not isinstance(meta.get("registration"), dict):  # RGBTDataset(score=True) computed it already
+                meta["registration"] = registration_score(sample["image"], sample.get("valid")).to_meta()
+            score = meta["registration"].get("score")
+            score = math.nan if score is None else float(score)
+            floor = self.scoring.min_score
+            if floor is not None and not score >= floor:
+                return _Encoded(i, reason=_below(score, floor), stage="score", row=_row_of(meta))
         files, encoding = _encode(sample, self.keys[i], self.dtype)
-        return _Encoded(i, files, encoding=encoding)
+        return _Encoded(i, files, encoding=encoding, row=_row_of(sample.get("meta") or {}))

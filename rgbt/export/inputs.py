@@ -42,6 +42,10 @@ def _describe_inputs(dataset: Any) -> list[dict[str, Any]]:
                 rec[name] = str(v)
         if getattr(p, "distance_m", None) is not None:
             rec["distance_m"] = float(p.distance_m)
+        if getattr(p, "plane_normal", None) is not None:
+            rec["plane_normal"] = [float(v) for v in p.plane_normal]
+        if getattr(p, "depth", None) is not None:
+            rec["depth"] = str(p.depth)
         stem = Path(rec["rgb"]).stem if "rgb" in rec else ""
         rec["key"] = f"{i:07d}" + (f"_{_safe_stem(stem)}" if stem else "")
         out.append(rec)
@@ -55,8 +59,9 @@ def dataset_for_export(calibration: str | Path, *, rgb_dir: str | Path | None = 
     """The ``RGBTDataset`` to export, and the inputs left out while pairing (with reasons).
 
     Either ``rgb_dir`` and ``thermal_dir`` (paired by name, masks found in ``masks_dir`` by name) or
-    a CSV ``manifest`` (columns ``rgb``, ``thermal``, optional ``mask``, ``distance_m``; a listed file
-    that does not exist is skipped when it is read). ``kwargs`` go to ``RGBTDataset``. Paths may be
+    a CSV ``manifest`` (columns ``rgb``, ``thermal``, optional ``mask``, ``distance_m``, ``plane_normal``,
+    ``depth``; a listed file that does not exist is skipped when it is read). ``kwargs`` go to ``RGBTDataset``
+    (``geometry="metadata"`` / ``"manifest"``, ``depth_dir=``, ``score=``: ``rgbt.sample_geometry``). Paths may be
     ``file://`` URLs (``rgbt.export.urls.local_path``).
     """
     calibration = local_path(calibration, "the calibration file")

@@ -13,6 +13,7 @@ from typing import Any
 from rgbt.errors import ExportError
 from rgbt.export.folder import _existing, _finished, _read_json
 from rgbt.export.plan import EXPORT_SCHEMA, SHARD_PATTERN
+from rgbt.export.scores import score_summary
 from rgbt.export.writer import _atomic_write, _locked
 from rgbt.utils import jsonable, read_json_file
 
@@ -54,7 +55,7 @@ def _manifest_of(plan: dict[str, Any], finished: dict[int, dict[str, Any]], has_
         for s in rec["samples"]:
             src = inputs[s["index"]]
             samples.append({**{x: src[x] for x in ("rgb", "thermal", "mask", "distance_m") if x in src},
-                            "key": s["key"], "index": s["index"], "shard": rec["shard"]})
+                            **s, "shard": rec["shard"]})  # the record's row: key, index, plane, score
         skipped.extend(rec["skipped"])
         for e in rec.get("encodings", []):
             encodings.setdefault(json.dumps(e, sort_keys=True), e)
@@ -82,7 +83,14 @@ def _manifest_of(plan: dict[str, Any], finished: dict[int, dict[str, Any]], has_
         "missing_shards": missing,
         "samples": samples,
         "skipped": [*plan["skipped_inputs"], *skipped],
-    }
+    } | _registration(settings, samples, [*plan["skipped_inputs"], *skipped])
+
+
+def _registration(settings: dict[str, Any], samples: list[dict[str, Any]],
+                  skipped: list[dict[str, Any]]) -> dict[str, Any]:
+    """``{"registration": summary}`` when the export scored its samples (``rgbt.export.scores``), else ``{}``."""
+    summary = score_summary({"settings": settings, "samples": samples, "skipped": skipped})
+    return {} if summary is None else {"registration": summary}
 
 
 _DECODE = ("value = (stored - offset) / divisor in float32, per member, with the sample json's "

@@ -56,6 +56,7 @@ def _plan_of(dataset: Any, inputs: list[dict[str, Any]], samples_per_shard: int,
         "ignore_index": getattr(dataset, "ignore_index", None),
         "reduced_decode": getattr(dataset, "reduced_decode", None),
         "calibration_hash": cal.geometry_hash() if cal is not None else None,
+        **_geometry_settings(dataset),
         **extra,
     }
     digest = hashlib.sha256(_dumps({"schema": EXPORT_SCHEMA, "settings": settings, "inputs": inputs})).hexdigest()
@@ -66,6 +67,17 @@ def _plan_of(dataset: Any, inputs: list[dict[str, Any]], samples_per_shard: int,
         "settings": settings, "inputs": inputs,
         "skipped_inputs": [dict(s, stage=s.get("stage", "pairing")) for s in skipped_inputs],
     }
+
+
+def _geometry_settings(dataset: Any) -> dict[str, Any]:
+    """Per-sample geometry settings (only those not the default, so a fixed export's plan stays as before)."""
+    out: dict[str, Any] = {}
+    geometry = getattr(dataset, "geometry", None)
+    if isinstance(geometry, str) and geometry != "fixed":
+        out["geometry"] = geometry
+    if getattr(dataset, "depth_dir", None) is not None:
+        out.update(depth_dir=str(dataset.depth_dir), depth_scale=getattr(dataset, "depth_scale", None))
+    return out
 
 
 def refuse_finished(where: Any, done_mine: Sequence[int], resume: bool, overwrite: bool) -> None:

@@ -19,15 +19,16 @@ import torch
 from tqdm import tqdm
 
 from rgbt.calibration import save_calibration
-from rgbt.errors import ExportError
+from rgbt.errors import ExportError, PlotDependencyError
 from rgbt.export.distributed import ENGINES, _write_pending_ray
-from rgbt.export.encode import IMAGE_DTYPES, _Encoder
+from rgbt.export.encode import IMAGE_DTYPES, Scoring, _Encoder
 from rgbt.export.folder import _existing, _finished, _mismatch, _read_json
 from rgbt.export.inputs import _describe_inputs, _strict
 from rgbt.export.lock import job_lock
 from rgbt.export.manifest import write_manifest
 from rgbt.export.plan import _TMP_RE, SHARD_PATTERN, _dumps, _plan_of, _shard_range, refuse_finished, shards_of_job
 from rgbt.export.remote import _prepare_store, _store_of, _write_store_plan_files, write_store_manifest
+from rgbt.export.scores import SCORE_PLOT, plot_scores
 from rgbt.export.shard import _publish, _save_record, _write_shard
 from rgbt.export.store import _Store
 from rgbt.export.urls import local_path
@@ -51,6 +52,8 @@ class ExportResult:
     skipped: list[dict[str, Any]] = field(default_factory=list)
     complete: bool = False
     notes: list[str] = field(default_factory=list)
+    registration: dict[str, Any] | None = None  # the manifest's score summary (an export that scores)
+    score_plot: Path | str | None = None  # OUT/scores.png when drawn
 
     @property
     def exit_code(self) -> int:
@@ -76,6 +79,7 @@ class _Job:
     mp_context: str | None
     engine: str
     ray_address: str | None
+    scoring: Scoring | None = None
 
 
 def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int = 100, num_shards: int = 1,
@@ -83,7 +87,8 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
                    dtype: str | None = None, image_dtype: str | None = None,
                    skipped_inputs: Sequence[dict[str, Any]] = (), calibration_source: str | Path | None = None,
                    progress: bool = True, settings: dict[str, Any] | None = None, mp_context: str | None = "spawn",
-                   engine: str = "local", ray_address: str | None = None) -> ExportResult:
+                   engine: str = "local", ray_address: str | None = None, score: bool = False,
+                   min_score: float | None = None) -> ExportResult:
     """Write ``dataset``'s samples into WebDataset shards in ``out_dir`` (see ``rgbt.export``).
 
     Args:
@@ -119,6 +124,12 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
             pending shard on a Ray cluster (``rgbt.export.distributed``); the same plan and the same bytes.
         ray_address: the cluster to join with ``engine="ray"`` (``"auto"``, ``"ray://HOST:10001"``,
             ``"HOST:6379"``); None joins the running one (``RAY_ADDRESS``) or starts a local one.
+        score: each sample's registration score and residual shift (``rgbt.score``, ~0.1 s per 640x512
+            sample) in its json and manifest row, their summary in the manifest's ``"registration"`` and
+            ``OUT/scores.png`` (with matplotlib). Also on with ``min_score`` or an ``RGBTDataset(score=True)``
+            (whose scores are reused).
+        min_score: leave out samples scoring below it (or without a score), named with their score in the
+            manifest's ``skipped`` (stage ``"score"``); they make ``exit_code`` 3.
 
     Returns:
         ``ExportResult``; ``exit_code`` is 3 when anything of this job's part (or an input left out
@@ -134,8 +145,10 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
             ``ExportLockedError`` (a subclass) when another export is writing these shards there.
         MissingDependencyError: ``engine="ray"`` without ray installed (``pip install 'rgbt[ray]'``).
     """
+    scores = score or min_score is not None or getattr(dataset, "score", False) is True
     job = _Job(samples_per_shard, num_shards, shard_index, workers, resume, overwrite,
-               _pick_dtype(dtype, image_dtype), progress, mp_context, engine, ray_address)
+               _pick_dtype(dtype, image_dtype), progress, mp_context, engine, ray_address,
+               Scoring(_check_min_score(min_score)) if scores else None)
     _check_settings(job)
     store = _store_of(out_dir)
     out = local_path(out_dir, "the export folder") if store is None else None
@@ -145,7 +158,8 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
     dataset = _strict(dataset)
     inputs = _describe_inputs(dataset)
     _check_ignore_index(dataset, inputs)
-    plan = _plan_of(dataset, inputs, samples_per_shard, job.dtype, skipped_inputs, settings or {})
+    plan = _plan_of(dataset, inputs, samples_per_shard, job.dtype, skipped_inputs,
+                    {**(settings or {}), **(job.scoring.settings() if job.scoring else {})})
     mine = shards_of_job(plan["total_shards"], num_shards, shard_index)
     if store is not None:
         return _export_to_store(dataset, store, plan, inputs, mine, job, calibration_source, t0)
@@ -157,8 +171,30 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
         result.skipped = [*plan["skipped_inputs"], *result.skipped]
         result.seconds = time.perf_counter() - t0
         manifest = write_manifest(out)
+        _score_plot(manifest, out / SCORE_PLOT, lambda data: _atomic_write(out / SCORE_PLOT, data), result)
     result.complete = bool(manifest["complete"])
     return result
+
+
+def _check_min_score(min_score: float | None) -> float | None:
+    if min_score is None:
+        return None
+    if not 0.0 <= float(min_score) <= 1.0:
+        raise ExportError(f"min_score must be in [0, 1] (the registration score's range), got {min_score}")
+    return float(min_score)
+
+
+def _score_plot(manifest: dict[str, Any], where: Path | str, write: Any, result: ExportResult) -> None:
+    """``scores.png`` of an export that scored its samples (``rgbt.export.scores``), and its summary."""
+    result.registration = manifest.get("registration")
+    if result.registration is None:
+        return
+    try:
+        write(plot_scores(manifest))
+    except PlotDependencyError as e:
+        result.notes.append(f"{SCORE_PLOT} not drawn: {e}")
+        return
+    result.score_plot = where
 
 
 def _pick_dtype(dtype: str | None, image_dtype: str | None) -> str:
@@ -180,7 +216,9 @@ def _export_to_store(dataset: Any, store: _Store, plan: dict[str, Any], inputs: 
     _write_all(dataset, store, plan, inputs, mine, records, done_mine, result, job)
     result.skipped = [*plan["skipped_inputs"], *result.skipped]
     result.seconds = time.perf_counter() - t0
-    result.complete = bool(write_store_manifest(store)["complete"])
+    manifest = write_store_manifest(store)
+    _score_plot(manifest, f"{store.url}/{SCORE_PLOT}", lambda data: store.write(SCORE_PLOT, data), result)
+    result.complete = bool(manifest["complete"])
     return result
 
 
@@ -208,7 +246,8 @@ def _write_all(dataset: Any, out: Path | _Store, plan: dict[str, Any], inputs: l
     try:
         if job.engine == "ray":
             records_out = _write_pending_ray(dataset, out, plan, inputs, pending, bar, dtype=job.dtype,
-                                             samples_per_shard=job.samples_per_shard, address=job.ray_address)
+                                             samples_per_shard=job.samples_per_shard, address=job.ray_address,
+                                             scoring=job.scoring)
         elif isinstance(out, _Store):
             records_out = _write_pending_to_store(dataset, out, plan, inputs, pending, bar, job)
         else:
@@ -318,7 +357,7 @@ def _write_pending(dataset: Any, out: Path, plan: dict[str, Any], inputs: list[d
     n = len(inputs)
     keys = [r["key"] for r in inputs]
     order = [i for k in pending for i in _shard_range(k, n, per)]
-    encoder = _Encoder(dataset, keys, job.dtype)
+    encoder = _Encoder(dataset, keys, job.dtype, job.scoring)
     loader = torch.utils.data.DataLoader(encoder, batch_size=None, sampler=order, num_workers=job.workers,
                                          collate_fn=pass_through, persistent_workers=False,
                                          multiprocessing_context=job.mp_context if job.workers > 0 and order else None)

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from rgbt.export.encode import _Encoded, _Encoder
+from rgbt.export.encode import Scoring, _Encoded, _Encoder
 from rgbt.export.plan import _TMP_RE, EXPORT_SCHEMA, SHARD_PATTERN, _dumps, _shard_range
 from rgbt.export.store import _Store
 from rgbt.export.writer import _atomic_write, _ShardWriter
@@ -45,11 +45,11 @@ def _write_shard(out: Path, k: int, indices: range, stream: Iterator[_Encoded], 
                 files = {x: inputs[i][x] for x in ("rgb", "thermal", "mask") if x in inputs[i]}
                 bad = next((f for f in files.values() if f in enc.reason), None)
                 skipped.append({**({"path": bad} if bad else {}), **files, "index": i, "reason": enc.reason,
-                                "stage": "read", "shard": name})
+                                "stage": enc.stage, "shard": name, **(enc.row or {})})
             else:
                 for ext, data in enc.files.items():
                     writer.add(f"{inputs[i]['key']}.{ext}", data)
-                samples.append({"key": inputs[i]["key"], "index": i})
+                samples.append({"key": inputs[i]["key"], "index": i, **(enc.row or {})})
                 encodings.setdefault(_dumps(enc.encoding), enc.encoding or {})
             bar.update(1)
         size, sha = writer.commit()
@@ -85,7 +85,7 @@ def _publish(store: _Store, local: Path, record: dict[str, Any]) -> None:
 
 
 def write_one_shard(dataset: Any, out: Path | _Store, k: int, inputs: list[dict[str, Any]], plan_hash: str,
-                    samples_per_shard: int, dtype: str) -> dict[str, Any]:
+                    samples_per_shard: int, dtype: str, scoring: Scoring | None = None) -> dict[str, Any]:
     """Read, encode and write tar shard ``k`` and its record in this process (one Ray task); returns the record.
 
     Leftovers of an earlier, killed attempt at the same shard are removed first, so a retried task
@@ -93,7 +93,7 @@ def write_one_shard(dataset: Any, out: Path | _Store, k: int, inputs: list[dict[
     written to a local temporary folder, then uploaded).
     """
     indices = _shard_range(k, len(inputs), samples_per_shard)
-    encoder = _Encoder(dataset, [r["key"] for r in inputs], dtype)
+    encoder = _Encoder(dataset, [r["key"] for r in inputs], dtype, scoring)
     stream = (encoder[i] for i in indices)
     if isinstance(out, _Store):
         with tempfile.TemporaryDirectory(prefix="rgbt-shard-") as tmp:
