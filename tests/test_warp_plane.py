@@ -68,6 +68,20 @@ def test_oblique_drone_views_fixed_30m_is_off_in_the_near_rows_metadata_is_exact
     assert rms_of(err) < 0.05  # in fact only the two-decimal rounding of the XMP remains
 
 
+def test_at_15m_and_pitch_minus_30_the_fixed_30m_plane_stays_within_a_pixel(rig, warp):
+    """Where the issue's "fixed 30 m is > 1 px off in the near rows at 8-15 m" cannot hold: at 15 m and -30 deg
+    the nearest visible ground is ~25 m away, so a 6 cm baseline's parallax against 30 m stays under a pixel
+    (scripts/geometry_truth.py: 0.84 px). It holds from -40 deg at 15 m (above) and at 8-12 m for every pitch;
+    the metadata plane is exact here as everywhere."""
+    scene = ground_scene(rig, 15.0, -30.0, 4.0, seed=15, render=False)
+    err_fixed, rows = truth_errors(rig, scene, warp)
+    near = rows > 2 * rig.thermal.image_size[1] / 3
+    worst = float(np.linalg.norm(err_fixed[near], axis=1).max())
+    assert 0.5 < worst < 1.0, worst  # measured 0.83
+    err, _ = truth_errors(rig, scene, warp, plane=_dji(15.0, -30.0, 4.0))
+    assert rms_of(err) < 0.05
+
+
 def test_nadir_and_high_views_the_plane_is_exact_too(rig, warp):
     for alt in (20.0, 40.0):
         scene = ground_scene(rig, alt, -90.0, render=False)
