@@ -70,7 +70,7 @@ def test_oblique_drone_views_fixed_30m_is_off_in_the_near_rows_metadata_is_exact
 
 def test_at_15m_and_pitch_minus_30_the_fixed_30m_plane_stays_within_a_pixel(rig, warp):
     """Where the issue's "fixed 30 m is > 1 px off in the near rows at 8-15 m" cannot hold: at 15 m and -30 deg
-    the nearest visible ground is ~25 m away, so a 6 cm baseline's parallax against 30 m stays under a pixel
+    the nearest visible ground is about 20 m away, so a 6 cm baseline's parallax against 30 m stays under a pixel
     (scripts/geometry_truth.py: 0.84 px). It holds from -40 deg at 15 m (above) and at 8-12 m for every pitch;
     the metadata plane is exact here as everywhere."""
     scene = ground_scene(rig, 15.0, -30.0, 4.0, seed=15, render=False)

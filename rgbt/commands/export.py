@@ -103,8 +103,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "WebDataset tar shards (KEY.rgb.npy, KEY.thermal.npy, KEY.valid.png, KEY.mask.png, KEY.json; no pickles) "
         "and OUT/manifest.json, or with --format mfnet|cmx the folders those model repos read. "
         "Unreadable images and files without a twin are skipped and listed in the manifest; the exit "
-        "code is then 3 (0 when nothing was skipped). Exit code 2 for an error (bad settings, an existing "
-        "export in --out, or another export writing the same shards there: the message names its pid). "
+        "code is then 3 (0 when nothing was skipped), as when --min-score leaves samples out. Exit code 2 "
+        "for an error (bad settings, an existing export in --out, or another export writing the same shards "
+        "there: the message names its pid). "
         "With --resume, finished shards whose size or sha256 no longer match their record are written "
         "again; `rgbt verify OUT` checks a folder against its manifest.",
     )
@@ -113,6 +114,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.geometry == "manifest" and args.manifest is None:
+        raise ExportError("--geometry manifest reads each pair's distance_m / plane_normal from a --manifest CSV")
     kwargs = {"mask_frame": args.mask_frame, "ignore_index": args.ignore_index, "geometry": args.geometry,
               "depth_dir": args.depth_dir, "depth_scale": args.depth_scale}
     if args.thermal_range is not None:

@@ -9,6 +9,7 @@ Layout of an export folder::
                              "encoding": value = (stored - offset) / divisor gives the dataset's floats)
     OUT/manifest.json        samples, shards (size, sha256), calibration, settings, skipped inputs
     OUT/calibration.json     a copy of the calibration the samples were warped with
+    OUT/scores.png           the registration scores' distribution (an export with score / min_score)
     OUT/index/plan.json      what the export is (inputs, settings); identical for every job
     OUT/index/shard-000000.json   one record per finished shard (its samples and skipped inputs)
 

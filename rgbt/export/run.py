@@ -172,6 +172,9 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
         result.seconds = time.perf_counter() - t0
         manifest = write_manifest(out)
         _score_plot(manifest, out / SCORE_PLOT, lambda data: _atomic_write(out / SCORE_PLOT, data), result)
+        if result.registration is None:  # an export without scores replaced one with scores (--overwrite)
+            with contextlib.suppress(FileNotFoundError):
+                (out / SCORE_PLOT).unlink()
     result.complete = bool(manifest["complete"])
     return result
 
