@@ -188,3 +188,5 @@ def test_min_score_is_checked(drone, tmp_path):
         with pytest.raises(ExportError, match="min_score"):
             export_dataset(ds, tmp_path / "out", min_score=bad, progress=False)
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 2  # no manifest: one-line error
+    assert main(["export", "--rgb", str(root / "rgb"), "--thermal", str(root / "thermal"), "--calibration", str(cal),
+                 "--geometry", "manifest", "--out", str(tmp_path / "o2"), "--quiet"]) == 2  # needs --manifest
