@@ -20,7 +20,7 @@ from rgbt.cli import main
 from rgbt.dataset import RGBTDataset
 from rgbt.errors import ExportError
 from rgbt.export import export_dataset, iter_shards, read_manifest
-from rgbt.synthetic_ground import ground_scene, write_ground_scene
+from rgbt.synthetic_ground import ground_scene, two_plane_scene, write_ground_scene, write_two_plane_scene
 
 POSES = [(9.0, -40.0, 2.0), (12.0, -55.0, -3.0), (14.0, -65.0, 1.0)]
 MIN_SCORE = 0.85
@@ -190,3 +190,24 @@ def test_min_score_is_checked(drone, tmp_path):
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 2  # no manifest: one-line error
     assert main(["export", "--rgb", str(root / "rgb"), "--thermal", str(root / "thermal"), "--calibration", str(cal),
                  "--geometry", "manifest", "--out", str(tmp_path / "o2"), "--quiet"]) == 2  # needs --manifest
+
+
+def test_depth_dir_in_export(tmp_path):
+    rig = geometry_rig(rgb_size=(640, 480), thermal_size=(320, 256))
+    for d in ("rgb", "thermal", "depth"):
+        (tmp_path / d).mkdir()
+    scene = two_plane_scene(rig, seed=1)
+    write_two_plane_scene(scene, tmp_path / "rgb" / "p0.jpg", tmp_path / "thermal" / "p0.png",
+                          tmp_path / "depth" / "p0.png")
+    cal = save_calibration(rig.calibration(30.0), tmp_path / "calibration.json")
+    out = tmp_path / "out"
+    assert main(["export", "--rgb", str(tmp_path / "rgb"), "--thermal", str(tmp_path / "thermal"), "--calibration",
+                 str(cal), "--depth-dir", str(tmp_path / "depth"), "--score", "--out", str(out), "--quiet"]) == 0
+    (s,) = list(iter_shards(out))
+    m = read_manifest(out)
+    row = m["samples"][0]
+    assert s["meta"]["geometry"] == row["geometry"] == "depth" and row["plane_source"] == "depth"
+    assert row["depth_path"].endswith("p0.png") and m["settings"]["depth_dir"] == str(tmp_path / "depth")
+    want = RGBTDataset.from_folders(tmp_path / "rgb", tmp_path / "thermal", cal, depth_dir=tmp_path / "depth")[0]
+    assert np.array_equal(s["valid"].numpy(), want["valid"].numpy())  # occluded and depth-less pixels left out
+    assert row["score"] > 0.9 and max(map(abs, row["shift_px"])) < 0.3  # measured 0.947, 0.006 px
