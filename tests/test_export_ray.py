@@ -67,6 +67,17 @@ def test_ray_engine_names_skipped_inputs_as_the_local_engine_does(data, ray_loca
     assert shard_shas(tmp_path / "local") == shard_shas(tmp_path / "ray")
 
 
+def test_ray_engine_scores_and_leaves_out_as_the_local_engine_does(data, ray_local, tmp_path):
+    ds = six_samples(data)
+    for name, engine in (("local", "local"), ("ray", "ray")):
+        export_dataset(ds, tmp_path / name, samples_per_shard=2, progress=False, min_score=0.5, engine=engine)
+    a, b = (read_export_manifest(tmp_path / name) for name in ("local", "ray"))
+    assert a["samples"] and all(isinstance(s["score"], float) for s in a["samples"])
+    assert (a["samples"], a["skipped"], a["shards"], a["registration"]) == (b["samples"], b["skipped"], b["shards"],
+                                                                          b["registration"])
+    assert (tmp_path / "ray" / "scores.png").stat().st_size > 1000
+
+
 def test_killed_worker_is_retried_nothing_lost_or_doubled(data, local_reference, ray_local, tmp_path):
     marker = tmp_path / "killed"
     ds = KillOnceDataset(six_samples(data), at=3, marker=marker)  # sample 3: the middle of shard 1
