@@ -31,7 +31,7 @@ from rgbt.calibration import CameraModel, RigCalibration
 from rgbt.detect import Detections, detect, detect_files
 from rgbt.detect.points.labels import consistent_labels
 from rgbt.errors import CalibrationError, IntrinsicsError, PairingError, RigError
-from rgbt.intrinsics import CameraCalibrationResult, load_camera
+from rgbt.intrinsics import CameraCalibrationResult, format_brief, load_camera
 from rgbt.intrinsics.circle_grid import calibrate_circle_grid, unbiased_detections
 from rgbt.intrinsics.quality import Verdict
 from rgbt.intrinsics.verdict import rig_verdict
@@ -62,7 +62,8 @@ class PrepOptions:
     working distance of the default homography (None = infinity); ``extrinsics``: ``auto``, ``stereo`` or
     ``joint``; ``outlier_px``: floor of the pair outlier threshold; ``holdout`` / ``seed``: the held-out
     split; ``check_rgb`` / ``check_thermal`` / ``check_board``: optional far check scenes; ``sweep``: run the
-    paper's resize sweep; ``backend``: AprilTag decoder; ``strict``: an unpaired image is an error.
+    paper's resize sweep; ``backend``: AprilTag decoder; ``strict``: an unpaired image is an error;
+    ``verbose``: log each camera's full report (per-view table) instead of its one-line summary.
     """
 
     board: str | Path
@@ -86,6 +87,7 @@ class PrepOptions:
     backend: str = "opencv"
     strict: bool = False
     progress: bool = True
+    verbose: bool = False
 
     def __post_init__(self) -> None:
         for name in _PATH_OPTIONS:
@@ -344,7 +346,8 @@ def prepare_calibration(options: PrepOptions | None = None, *, log: _Say | None 
 
     Args:
         options: the settings (:class:`PrepOptions`); or give its fields as keyword arguments instead.
-        log: called with each progress line (pairing, camera summaries, common pairs); None = quiet.
+        log: called with each progress line (pairing, each camera's summary line or, with ``verbose``, its
+            per-view report, common pairs); None = quiet.
         warn: called with each run-time warning (unpaired and unreadable images), which are also kept in
             ``PrepResult.notices``; None = quiet.
 
@@ -394,7 +397,7 @@ def prepare_calibration(options: PrepOptions | None = None, *, log: _Say | None 
         _unbias(dets_t, res_t, board)
     for res in (res_r, res_t):
         if res is not None:
-            say.log(res.summary())
+            say.log(res.summary() if opts.verbose else format_brief(res))
 
     rej_r, rej_t = _rejected_keys(res_r), _rejected_keys(res_t)
     pts = _correspondences(pairing, dets_r, dets_t, rgb, thermal, rej_r, rej_t, ic)
@@ -414,6 +417,9 @@ def prepare_calibration(options: PrepOptions | None = None, *, log: _Say | None 
     calib.extra["inputs"] = {"board": str(opts.board), "rgb": str(opts.rgb) if opts.rgb else None,
                              "thermal": str(opts.thermal or opts.rgb) if opts.rgb else None,
                              "manifest": str(opts.manifest) if opts.manifest else None,
+                             "check_rgb": str(opts.check_rgb) if opts.check_rgb else None,
+                             "check_thermal": str(opts.check_thermal or opts.check_rgb) if opts.check_rgb else None,
+                             "check_board": str(opts.check_board) if opts.check_board else None,
                              "pairs": len(pairing.pairs), "unpaired": [str(p) for p in pairing.unpaired]}
     verdict = _verdict(calib, res_r, res_t, pts, board)
     return PrepResult(calib, result, pairing, res_r, res_t, pts, checks, [Path(f) for f in inputs],

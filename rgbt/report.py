@@ -33,8 +33,15 @@ from rgbt.calibration import RigCalibration, homography_from_extrinsics, load_ca
 from rgbt.errors import CalibrationError, PlotDependencyError
 from rgbt.intrinsics.quality import calibration_quality, format_quality
 from rgbt.io import ImageReadError, read_image
+from rgbt.report_plots import (
+    OUTLIER_FACTOR,
+    intrinsics_lines,
+    outlier_views,
+    plot_by_distance,
+    plot_coverage,
+    plot_per_view,
+)
 from rgbt.report_plots import figure as _figure
-from rgbt.report_plots import intrinsics_lines, plot_by_distance, plot_coverage, plot_per_view
 from rgbt.rig import format_summary
 from rgbt.sidecar import with_full_errors
 from rgbt.utils import optional_import, to_uint8
@@ -107,14 +114,12 @@ def report_warnings(calib: RigCalibration) -> list[str]:
         if cam.rms_px is not None and cam.rms_px > 1.0:
             out.append(f"The {label} camera's reprojection RMS is {cam.rms_px:.2f} px (a good calibration is "
                        "well under 1 px): check for blur, a bent board or a wrong board file.")
-        per_view = [v for v in ev.get("per_view") or [] if v.get("rms_px") is not None]
-        if len(per_view) >= 4:
-            med = float(np.median([v["rms_px"] for v in per_view]))
-            bad = [v["view"] for v in per_view if v["rms_px"] > max(3 * med, med + 0.5)]
-            if bad:
-                out.append(f"{len(bad)} {label} view(s) fit much worse than the rest "
-                           f"({', '.join(bad[:5])}{', ...' if len(bad) > 5 else ''}): look at them for blur "
-                           "or a misdetected tag.")
+        bad = outlier_views(calib, cam_name)  # the one rule, also the per-view plot's red bars
+        if bad:
+            items = ", ".join(f"{v} {r:.3f} px, {ratio:.1f}x" for v, r, ratio in bad[:5])
+            out.append(f"{len(bad)} {label} view(s) fit much worse than the rest (over {OUTLIER_FACTOR:g}x the "
+                       f"median per-view RMS: {items}{', ...' if len(bad) > 5 else ''}): look at them for blur "
+                       "or a misdetected tag.")
     rejected = ext.get("rejected_pairs") or {}
     if rejected:
         items = ", ".join(f"{k} ({v:.1f} px)" for k, v in list(rejected.items())[:5])

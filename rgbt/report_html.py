@@ -201,11 +201,7 @@ def _rig_line(calib: RigCalibration) -> str:
 
 
 def _warnings_html(calib: RigCalibration) -> str:
-    items = list(report_warnings(calib))
-    for cam, label in (("rgb", "RGB"), ("thermal", "thermal")):
-        for v, r, ratio in outlier_views(calib, cam):
-            items.append(f"The {label} view {v} fits {ratio:.1f} times worse than the median view ({r:.3f} px): "
-                         "look at it for blur or a misdetected tag.")
+    items = report_warnings(calib)  # outlier views included (rgbt.report_plots.outlier_views)
     if not items:
         return '<p class="ok">No warnings: nothing about this calibration stands out.</p>'
     return "<ul class=\"warnings\">" + "".join(f"<li>{_esc(w)}</li>" for w in items) + "</ul>"

@@ -3,12 +3,16 @@ in conftest.py): accuracy against the truth, what the file records, the report, 
 
 from __future__ import annotations
 
+import json
+import shutil
+
 import cv2
 import numpy as np
 import pytest
 from helpers import mini_flight, rot_err_deg
 
 from rgbt.board import load_board
+from rgbt.calibration import load_calibration
 from rgbt.cli import build_parser, main
 from rgbt.detect import detect_file
 from rgbt.rig import error_stats, registration_errors
@@ -62,6 +66,53 @@ def test_end_to_end_report(flight_a, tmp_path):
     assert main(["report", str(flight_dir / "calibration.json"), "--out", str(tmp_path / "rep")]) == 0
     names = {p.name for p in (tmp_path / "rep").iterdir()}
     assert {"errors_scatter.png", "per_view_rms.png", "coverage.png", "overlay.png", "report.txt"} <= names
+
+
+def test_calibration_file_is_small_and_the_sidecar_holds_the_errors(flight_a, tmp_path):
+    """``rgbt calibrate`` writes calibration.json without the per-point errors and calibration.errors.json beside
+    it with them (and the report's evidence); loading never needs the sidecar, the report reads it."""
+    flight_dir, cal, _ = flight_a
+    path, side = flight_dir / "calibration.json", flight_dir / "calibration.errors.json"
+    assert path.stat().st_size < 100_000  # measured 32,498 B (full errors inside: 539,908 B)
+    assert '"dx"' not in path.read_text() and cal.errors["details"] == "calibration.errors.json"
+    doc = json.loads(side.read_text())
+    reg = doc["errors"]["registration"]
+    for name in ("homography", "homography_paper", "board_plane"):
+        assert len(reg[name]["dx"]) == len(reg[name]["dy"]) == reg[name]["overall"]["n_points"] > 0
+    assert len(doc["errors"]["checks"]["homography"]["dx"]) == cal.errors["checks"]["homography"]["overall"][
+        "n_points"]
+    pairs = doc["evidence"]["pairs"]
+    assert len(pairs) == 14 and all(p["rgb"] and p["thermal"] for p in pairs.values())
+    checks = doc["evidence"]["checks"]  # distances from the check board recorded in extra["inputs"]
+    assert len(checks) == 3 and all(15 < c["distance_m"] < 45 for c in checks.values())
+    assert cal.extra["inputs"]["check_board"] == str(flight_dir / "facade_board.yaml")
+    # The calibration file alone loads the same; the report then has no per-point scatter, but is written.
+    (tmp_path / "alone").mkdir()
+    alone = load_calibration(shutil.copy(path, tmp_path / "alone" / "calibration.json"))
+    assert alone.geometry_hash() == cal.geometry_hash() and alone.errors == cal.errors
+    assert main(["report", str(tmp_path / "alone" / "calibration.json"), "--out", str(tmp_path / "rep")]) == 0
+    names = {p.name for p in (tmp_path / "rep").iterdir()}
+    assert "report.txt" in names and "errors_scatter.png" not in names
+
+
+def test_per_view_tables_only_with_verbose(flight_a, tmp_path, capsys):
+    """Default: one summary line per calibrated camera; --verbose: the per-view table of each."""
+    flight_dir, _, _ = flight_a
+    rgb, th = mini_flight(flight_dir, tmp_path, n=8)
+    argv = ["calibrate", "--board", str(flight_dir / "board.yaml"), "--rgb", str(rgb), "--thermal", str(th),
+            "--rgb-camera", str(tmp_path / "rgb_cam.json"), "--distance-m", "30", "--holdout", "0", "--no-progress"]
+    assert main([*argv, "--out", str(tmp_path / "brief/calibration.json")]) == 0
+    brief = capsys.readouterr().out
+    assert main([*argv, "--out", str(tmp_path / "full/calibration.json"), "--verbose"]) == 0
+    full = capsys.readouterr().out
+    header = "view                              points  rms px  status"
+    assert header not in brief and "view_003.png" not in brief
+    (line,) = [ln for ln in brief.splitlines() if ln.startswith("thermal camera:")]
+    assert "8 views" in line and "RMS" in line and "fx" in line and "quality" in line
+    assert full.count(header) == 1 and all(f"view_{i:03d}.png" in full for i in range(8))
+    assert len(full.splitlines()) >= len(brief.splitlines()) + 8
+    for out in (brief, full):
+        assert "wrote " + str(tmp_path) in out and "calibration.errors.json" in out
 
 
 def test_calibrate_help_documents_every_option(capsys):

@@ -15,13 +15,25 @@ def test_cli_calibrates_a_folder_and_skips_a_bad_image(flight_dir, flight_truth,
     images = copy_views(flight_dir / "board" / "thermal", tmp_path / "thermal", 8)
     (images / "broken.png").write_bytes(b"not a png")
     out = tmp_path / "out" / "thermal.json"
-    rc = main(["calibrate-camera", "--board", str(flight_dir / "board.yaml"), "--images", str(images),
-               "--out", str(out), "--camera", "thermal", "--no-progress"])
+    argv = ["calibrate-camera", "--board", str(flight_dir / "board.yaml"), "--images", str(images),
+            "--camera", "thermal", "--no-progress"]
+    rc = main([*argv, "--out", str(tmp_path / "brief.json")])
+    brief = capsys.readouterr()
+    assert rc == 3
+    # Default: one summary line, no per-view table; the skipped image named once, on stderr.
+    (line,) = [ln for ln in brief.out.splitlines() if ln.startswith("thermal camera (")]
+    assert "8 views (1 not used)" in line and "RMS" in line and "fx" in line and "quality" in line
+    assert "rms px" not in brief.out and "view_000.png" not in brief.out
+    (skip,) = [ln for ln in brief.err.splitlines() if "broken.png" in ln]
+    assert skip.count("broken.png") == 1 and "skipped unreadable image" in skip
+    rc = main([*argv, "--out", str(out), "--verbose"])
     text = capsys.readouterr().out
     assert rc == 3  # written, but an image was skipped (issue 10: the documented "something was skipped" code)
     assert "view_000.png" in text and "view_007.png" in text and "rms px" in text
-    assert "broken.png" in text and "unreadable" in text
+    (row,) = [ln for ln in text.splitlines() if "broken.png" in ln]  # the table's row names the file once
+    assert row.count("broken.png") == 1 and "unreadable" in row
     assert f"wrote {out}" in text
+    assert "warning: only 8 views" in brief.out
     cam = load_camera(out)
     truth = CameraModel.from_dict(flight_truth["calibration"]["thermal"])
     assert cam.views_used == 8 and cam.model == "pinhole-radtan"

@@ -26,6 +26,12 @@ def test_cli_skips_bad_inputs_names_them_and_exits_3(data, tmp_path, capsys):
     assert rc == 3
     err = capsys.readouterr().err
     assert "scene_003.jpg" in err and "scene_004.jpg" in err
+    listed = [line for line in err.splitlines() if line.startswith("  ")]
+    assert len(listed) == 2
+    for line, name in zip(sorted(listed, key=lambda x: "scene_004" in x), ("scene_003.jpg", "scene_004.jpg"),
+                          strict=True):
+        assert line.count(name) == 1 and line.count(str(data)) == 1 + ("twin in" in line), line  # one path each
+    assert "cannot decode" in listed[0] + listed[1]
     m = read_manifest(out)
     assert m["complete"] and m["num_samples"] == 3 and m["num_inputs"] == 4 and m["total_shards"] == 2
     by_stage = {s["stage"]: s for s in m["skipped"]}
@@ -36,6 +42,22 @@ def test_cli_skips_bad_inputs_names_them_and_exits_3(data, tmp_path, capsys):
     assert (out / m["calibration"]["file"]).exists()
     assert [Path(s["rgb"]).name for s in m["samples"]] == ["scene_000.jpg", "scene_001.jpg", "scene_002.jpg"]
     assert not hidden_files(out)
+
+
+def test_a_job_with_no_shard_says_so_and_exits_2(data, tmp_path, capsys):
+    """3 samples at 1 per shard make 3 shards: job 3 of 8 has none. One line, exit 2, nothing written."""
+    argv = ["export", "--rgb", str(data / "clean/rgb"), "--thermal", str(data / "clean/thermal"),
+            "--calibration", str(data / "calibration.json"), "--distance-m", "30", "--samples-per-shard", "1",
+            "--num-shards", "8", "--quiet"]
+    assert main([*argv, "--shard-index", "3", "--out", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "job 3 of 8 has no shard to write" in err and "3 shard(s)" in err
+    assert not (tmp_path / "none").exists()
+    assert main([*argv, "--shard-index", "2", "--out", str(tmp_path / "some")]) == 0  # job 2 has shard 2
+    assert [s["name"] for s in read_manifest(tmp_path / "some")["shards"]] == ["shard-000002.tar"]
+    with pytest.raises(SystemExit):
+        main(["export", "--help"])
+    assert "no shard to write" in " ".join(capsys.readouterr().out.split())
 
 
 def test_held_out_command_line(data, tmp_path):

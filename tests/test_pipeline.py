@@ -10,18 +10,20 @@ from pathlib import Path
 import pytest
 from helpers import calibrate_flight_argv, mini_flight
 
-from rgbt.calibration import load_calibration, save_calibration
+from rgbt.calibration import load_calibration
 from rgbt.cli import build_parser, main
 from rgbt.commands.calibrate import options_from_args
 from rgbt.errors import PairingError
 from rgbt.pipeline import PrepOptions, PrepResult, prepare_calibration
 from rgbt.rig import format_summary
+from rgbt.sidecar import prep_evidence, save_calibration_split
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "prepare_calibration.py"
 
 
 def test_pipeline_gives_the_command_calibration(flight_a, tmp_path):
-    """Same inputs and options as the ``rgbt calibrate`` run of the fixture: the same calibration file."""
+    """Same inputs and options as the ``rgbt calibrate`` run of the fixture: the same calibration file and sidecar
+    (the command writes them with ``save_calibration_split`` and ``prep_evidence``)."""
     flight_dir, cmd, _ = flight_a
     lines: list[str] = []
     res = prepare_calibration(PrepOptions(
@@ -29,8 +31,9 @@ def test_pipeline_gives_the_command_calibration(flight_a, tmp_path):
         distance_m=30.0, check_rgb=flight_dir / "facade/rgb", check_thermal=flight_dir / "facade/thermal",
         check_board=flight_dir / "facade_board.yaml", progress=False), log=lines.append)
     assert isinstance(res, PrepResult) and not res.notices
-    out = save_calibration(res.calibration, tmp_path / "calibration.json")
+    out, side = save_calibration_split(res.calibration, tmp_path / "calibration.json", evidence=prep_evidence(res))
     assert json.loads(out.read_text()) == json.loads((flight_dir / "calibration.json").read_text())
+    assert json.loads(side.read_text()) == json.loads((flight_dir / "calibration.errors.json").read_text())
     assert res.summary == format_summary(cmd)
     assert lines[0] == "pairing (stem): 14 pairs" and lines[-1] == "14 of 14 pairs share tags between the cameras"
     assert res.sweep is None and res.sweep_table == ""
@@ -66,14 +69,16 @@ def test_script_writes_what_the_command_writes(flight_a, tmp_path, capsys):
     argv = ["--board", str(flight_dir / "board.yaml"), "--rgb", str(rgb), "--thermal", str(th),
             "--rgb-camera", str(tmp_path / "rgb_cam.json"), "--thermal-camera", str(tmp_path / "thermal_cam.json"),
             "--distance-m", "30", "--no-progress"]
-    assert main(["calibrate", *argv, "--out", str(tmp_path / "cmd.json")]) == 0
+    assert main(["calibrate", *argv, "--out", str(tmp_path / "cmd/calibration.json")]) == 0
     cmd_out = capsys.readouterr().out
     script_main = runpy.run_path(str(SCRIPT))["main"]
-    assert script_main([*argv, "--out", str(tmp_path / "script.json")]) == 0
+    assert script_main([*argv, "--out", str(tmp_path / "script/calibration.json")]) == 0
     script_out = capsys.readouterr().out
-    assert json.loads((tmp_path / "script.json").read_text()) == json.loads((tmp_path / "cmd.json").read_text())
-    assert script_out.replace("script.json", "cmd.json") == cmd_out
-    assert load_calibration(tmp_path / "cmd.json").errors["evaluated_on"] == "fitted pairs (no pairs held out)"
+    for name in ("calibration.json", "calibration.errors.json"):
+        assert json.loads((tmp_path / "script" / name).read_text()) == json.loads((tmp_path / "cmd" / name).read_text())
+    assert script_out.replace(str(tmp_path / "script"), str(tmp_path / "cmd")) == cmd_out
+    assert load_calibration(tmp_path / "cmd/calibration.json").errors["evaluated_on"] == \
+        "fitted pairs (no pairs held out)"
     # A bad input: one line, exit 2, as the command.
     assert script_main(["--board", str(flight_dir / "board.yaml"), "--out", str(tmp_path / "x.json")]) == 2
     assert "give the images with --rgb" in capsys.readouterr().err

@@ -10,7 +10,8 @@ pytest.importorskip("matplotlib", reason="the report's plots need matplotlib (th
 
 from helpers import report_calibration, small_report_rig  # noqa: E402
 
-from rgbt.report import write_report  # noqa: E402
+from rgbt.report import report_warnings, write_report  # noqa: E402
+from rgbt.report_html import _warnings_html  # noqa: E402
 from rgbt.report_plots import (  # noqa: E402
     _distance_figure,
     intrinsics_lines,
@@ -51,6 +52,11 @@ def test_a_view_at_4x_the_median_is_an_outlier():
     assert outlier_views(calib, "rgb") == []
     text = "\n".join(intrinsics_lines(calib))
     assert "outlier view: view_019 0.190 px (4.8x the median per-view RMS)" in text
+    # One rule: the plain-words warnings (rgbt calibrate, report.txt, report.html) flag the same view, once.
+    (warning,) = [w for w in report_warnings(calib) if "fit much worse" in w]
+    assert warning.startswith("1 thermal view(s)") and "view_019 0.190 px, 4.8x" in warning
+    assert "view_018" not in warning
+    assert _warnings_html(calib).count("view_019") == 1
     assert f"fx {calib.thermal.K[0, 0]:.3f}" in text and "k1 " in text and "RMS 0.059 px, 20 views" in text
 
 

@@ -7,11 +7,11 @@ import math
 import sys
 from pathlib import Path
 
-from rgbt.calibration import save_calibration
 from rgbt.commands.calibrate_camera import EXIT_SKIPPED, refuse
 from rgbt.intrinsics import MODELS
 from rgbt.pipeline import PrepOptions, PrepResult, prepare_calibration
 from rgbt.report import write_report
+from rgbt.sidecar import prep_evidence, save_calibration_split
 
 DESCRIPTION = """\
 Calibrate an RGB + thermal rig from pairs of board photos taken at the same moment.
@@ -86,7 +86,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     io.add_argument("--manifest", type=Path,
                     help="CSV with columns rgb,thermal[,name] listing the pairs explicitly; relative paths are "
                          "looked up in --rgb/--thermal, then next to the CSV")
-    io.add_argument("--out", required=True, type=Path, help="calibration file to write (JSON, written atomically)")
+    io.add_argument("--out", required=True, type=Path,
+                    help="calibration file to write (JSON, written atomically); the per-point errors and what the "
+                         "report's pictures need go into OUT.errors.json beside it (NAME.errors.json for NAME.json), "
+                         "which loading the calibration never needs")
     io.add_argument("--report", type=Path, metavar="DIR", help="also write the report (plots) into DIR")
     cams = p.add_argument_group("cameras")
     cams.add_argument("--model-rgb", choices=MODELS, default="pinhole-radtan",
@@ -133,6 +136,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     det.add_argument("--force", action="store_true",
                      help="write the calibration even when it fails its quality check (marked quality: failed)")
     det.add_argument("--no-progress", action="store_true", help="no progress bars")
+    det.add_argument("--verbose", action="store_true",
+                     help="print each camera's per-view table (points, RMS, status of every view), rejected corners "
+                          "and sigmas (default: one summary line per camera)")
 
 
 def options_from_args(args: argparse.Namespace) -> PrepOptions:
@@ -143,7 +149,7 @@ def options_from_args(args: argparse.Namespace) -> PrepOptions:
         distance_m=args.distance_m, extrinsics=args.extrinsics, outlier_px=args.outlier_px,
         include_centres=not args.no_centres, holdout=args.holdout, seed=args.seed, check_rgb=args.check_rgb,
         check_thermal=args.check_thermal, check_board=args.check_board, sweep=args.sweep, backend=args.backend,
-        strict=args.strict, progress=not args.no_progress)
+        strict=args.strict, progress=not args.no_progress, verbose=args.verbose)
 
 
 def print_warning(msg: str) -> None:
@@ -152,7 +158,10 @@ def print_warning(msg: str) -> None:
 
 
 def write_outputs(result: PrepResult, out: Path, report: Path | None = None, force: bool = False) -> int:
-    """Write the calibration file (and the report), printing the summary, the sweep and the warnings.
+    """Write the calibration file and its sidecar (and the report), printing the summary, the sweep and the warnings.
+
+    ``out`` gets the calibration with compact ``errors``; ``NAME.errors.json`` beside it the per-point errors and
+    the report's evidence (``rgbt.sidecar.save_calibration_split``).
 
     Returns the exit code: 0; 3 (``EXIT_SKIPPED``) when it was written but unreadable images were skipped; or 4
     (``EXIT_QUALITY_FAILED``: nothing written) when the calibration failed its quality check and ``force`` is
@@ -167,12 +176,13 @@ def write_outputs(result: PrepResult, out: Path, report: Path | None = None, for
         if not force:
             return refuse("calibrate", verdict.reasons, out)
         result.calibration.extra["quality"]["forced"] = True
-    save_calibration(result.calibration, out)
+    _, side = save_calibration_split(result.calibration, out, evidence=prep_evidence(result))
     for w in result.warnings:
         print(f"warning: {w}")
     if verdict is not None and verdict.failed:
         print("warning: the calibration failed its quality check; written anyway (--force), marked quality: failed")
     print(f"wrote {out}")
+    print(f"wrote {side} (per-point errors and the report's evidence)")
     if report is not None:
         for p in write_report(out, report):
             print(f"wrote {p}")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from rgbt.board import load_board
 from rgbt.detect import detect_files
-from rgbt.intrinsics import MODELS, IntrinsicsError, format_report, save_camera
+from rgbt.intrinsics import MODELS, IntrinsicsError, format_brief, format_report, save_camera
 from rgbt.intrinsics.circle_grid import calibrate_circle_grid
 from rgbt.utils import IMAGE_SUFFIXES
 from rgbt.utils import list_images as _list_image_files
@@ -20,9 +20,10 @@ EXIT_QUALITY_FAILED = 4
 EXIT_SKIPPED = 3
 
 DESCRIPTION = """\
-Detect the board in every image of --images, calibrate the camera, print per-view errors, warnings and the
-quality verdict, and write the camera's part of the calibration schema (image_size, model, camera_matrix,
-dist_coeffs, rms_px, views_used, quality, ...) as JSON. Unreadable images and images without enough tags
+Detect the board in every image of --images, calibrate the camera, print a summary line (with --verbose the
+per-view errors, rejected corners, sigmas and the quality evidence), warnings and the quality verdict, and
+write the camera's part of the calibration schema (image_size, model, camera_matrix, dist_coeffs, rms_px,
+views_used, quality, ...) as JSON. Unreadable images and images without enough tags
 are skipped and reported.
 
 The verdict (good / poor / failed) comes from evidence: the RMS, the focal length's sigma, the focal length
@@ -61,6 +62,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true",
                    help="write the calibration even when it fails its quality check (marked quality: failed)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--verbose", action="store_true",
+                   help="print the per-view table (points, RMS, status of every view), rejected corners, sigmas and "
+                        "the quality evidence (default: one summary line)")
     p.set_defaults(func=run)
 
 
@@ -91,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     # circle grids: unbiased circle centres; any other board: calibrate_camera itself
     result = calibrate_circle_grid(detections, board, model=args.model, name=name, failures=unreadable,
                                    include_centres=args.include_centres, min_views=args.min_views)
-    print(format_report(result))
+    print(format_report(result) if args.verbose else format_brief(result))
     verdict = result.verdict
     if verdict is not None and verdict.failed:
         if not args.force:

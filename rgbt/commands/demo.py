@@ -29,7 +29,6 @@ from rgbt.commands.calibrate import positive_or_inf, print_warning, write_output
 from rgbt.dataset import RGBTDataset
 from rgbt.errors import UserError
 from rgbt.pipeline import PrepOptions, prepare_calibration
-from rgbt.sidecar import prep_evidence, split_calibration_file
 from rgbt.synthetic import generate_dataset, load_ground_truth, make_rig
 from rgbt.synthetic_scenes import SCENE_CLASSES, generate_training_scenes
 
@@ -200,10 +199,7 @@ def run(args: argparse.Namespace) -> int:
                        distance_m=distance_m, check_rgb=fl / "facade" / "rgb", check_thermal=fl / "facade" / "thermal",
                        check_board=fl / "facade_board.yaml", progress=not args.no_progress)
     result = prepare_calibration(opts, log=print, warn=print_warning)
-    write_outputs(result, calib_path)
-    side = split_calibration_file(calib_path, evidence=prep_evidence(result, fl / "facade_board.yaml"))
-    if side is not None:
-        print(f"wrote {side} (per-point errors and the report's evidence)")
+    write_outputs(result, calib_path)  # calibration.json and its sidecar calibration.errors.json
     est = load_calibration(calib_path)
 
     print("\n[4/5] estimates against the synthetic truth")

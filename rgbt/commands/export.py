@@ -67,7 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      help="split the work into this many independent jobs (default 1)")
     out.add_argument("--shard-index", type=int, default=0,
                      help="which of the --num-shards jobs this is, 0-based: it writes the tar shards k with "
-                     "k %% num-shards == shard-index (default 0)")
+                     "k %% num-shards == shard-index (default 0); a job with no such shard (more jobs than "
+                     "shards) writes nothing and exits 2")
     out.add_argument("--workers", type=int, default=0,
                      help="DataLoader worker processes reading the images (default 0: this process)")
     mode = out.add_mutually_exclusive_group()
@@ -85,8 +86,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "WebDataset tar shards (KEY.rgb.npy, KEY.thermal.npy, KEY.valid.png, KEY.mask.png, KEY.json; no pickles) "
         "and OUT/manifest.json, or with --format mfnet|cmx the folders those model repos read. "
         "Unreadable images and files without a twin are skipped and listed in the manifest; the exit "
-        "code is then 3 (0 when nothing was skipped). Exit code 2 for an error (bad settings, an existing "
-        "export in --out, or another export writing the same shards there: the message names its pid). "
+        "code is then 3 (0 when nothing was skipped). Exit code 2 for an error, one line, nothing written: bad "
+        "settings, an existing export in --out, another export writing the same shards there (the message "
+        "names its pid), or a job with no shard to write (e.g. --num-shards 8 --shard-index 3 when the samples "
+        "make only 3 shards). "
         "With --resume, finished shards whose size or sha256 no longer match their record are written "
         "again; `rgbt verify OUT` checks a folder against its manifest.",
     )
@@ -143,7 +146,17 @@ def _print_skipped(skipped: list) -> None:
     if skipped:
         print(f"skipped {len(skipped)} input(s) (listed in the manifest):", file=sys.stderr)
         for s in skipped[:10]:
-            what = s.get("path") or s.get("rgb") or s.get("thermal") or f"sample {s.get('index')}"
-            print(f"  {what}: {s['reason']}", file=sys.stderr)
+            print(f"  {_skip_line(s)}", file=sys.stderr)
         if len(skipped) > 10:
             print(f"  ... and {len(skipped) - 10} more", file=sys.stderr)
+
+
+def _skip_line(row: dict) -> str:
+    """One skipped input as ``PATH: reason``, the path named once: a reader's reason already starts with (or
+    names) the file, so it is not put in front again."""
+    reason = str(row.get("reason") or "skipped")
+    files = [str(row[k]) for k in ("path", "rgb", "thermal", "mask") if row.get(k)]
+    if any(f in reason for f in files):
+        return reason
+    what = files[0] if files else f"sample {row.get('index')}"
+    return f"{what}: {reason}"

@@ -130,7 +130,8 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
     unreadable inputs are skipped and named instead of replaced.
 
     Raises:
-        ExportError: an existing export in ``out_dir`` would be overwritten, or bad settings;
+        ExportError: an existing export in ``out_dir`` would be overwritten, bad settings, or this job has no
+            shard to write (``shard_index`` at or past the number of shards; nothing is written);
             ``ExportLockedError`` (a subclass) when another export is writing these shards there.
         MissingDependencyError: ``engine="ray"`` without ray installed (``pip install 'rgbt[ray]'``).
     """
@@ -147,6 +148,8 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
     _check_ignore_index(dataset, inputs)
     plan = _plan_of(dataset, inputs, samples_per_shard, job.dtype, skipped_inputs, settings or {})
     mine = shards_of_job(plan["total_shards"], num_shards, shard_index)
+    if not mine:
+        raise ExportError(_no_shards_message(plan["total_shards"], len(inputs), job))
     if store is not None:
         return _export_to_store(dataset, store, plan, inputs, mine, job, calibration_source, t0)
     assert out is not None
@@ -159,6 +162,16 @@ def export_dataset(dataset: Any, out_dir: str | Path, *, samples_per_shard: int 
         manifest = write_manifest(out)
     result.complete = bool(manifest["complete"])
     return result
+
+
+def _no_shards_message(total: int, n_samples: int, job: _Job) -> str:
+    """Why job ``shard_index`` of ``num_shards`` has no tar shard to write (one line)."""
+    work = f"only shard indices 0..{total - 1} have work" if total > 1 else (
+        "only shard index 0 has work" if total == 1 else "no job has work")
+    fewer = f"; use {total} job(s) or fewer" if total else ""
+    smaller = ", or fewer samples per shard" if total and job.samples_per_shard > 1 else ""
+    return (f"export job {job.shard_index} of {job.num_shards} has no shard to write: {n_samples} sample(s) at "
+            f"{job.samples_per_shard} per shard make {total} shard(s), so {work}; nothing written{fewer}{smaller}")
 
 
 def _pick_dtype(dtype: str | None, image_dtype: str | None) -> str:

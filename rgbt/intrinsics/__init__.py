@@ -21,7 +21,7 @@ Data flow, top to bottom:
    ``quality`` holds the ``Verdict`` record and ``check_calibration_quality``, which refuses a file marked
    failed. The verdict only adds: no number of the calibration changes.
 
-``api.calibrate_camera`` runs the steps; ``result`` holds what it returns (and ``format_report``);
+``api.calibrate_camera`` runs the steps; ``result`` holds what it returns (and ``format_report``, ``format_brief``);
 ``files`` reads and writes one-camera JSON files. Pixels follow OpenCV's convention (centre of the
 top-left pixel = (0, 0)).
 """
@@ -33,7 +33,14 @@ from rgbt.intrinsics.coverage import image_coverage
 from rgbt.intrinsics.files import load_camera, save_camera
 from rgbt.intrinsics.fit import MODELS
 from rgbt.intrinsics.quality import Verdict, check_calibration_quality
-from rgbt.intrinsics.result import CameraCalibrationResult, Coverage, RejectedCorner, ViewReport, format_report
+from rgbt.intrinsics.result import (
+    CameraCalibrationResult,
+    Coverage,
+    RejectedCorner,
+    ViewReport,
+    format_brief,
+    format_report,
+)
 from rgbt.intrinsics.uncertainty import parameter_std_from_jacobian
 
 __all__ = [
@@ -53,6 +60,7 @@ __all__ = [
     "image_coverage",
     "parameter_std_from_jacobian",
     "format_report",
+    "format_brief",
     "load_camera",
     "save_camera",
 ]

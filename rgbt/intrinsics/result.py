@@ -1,6 +1,7 @@
 """What ``calibrate_camera`` returns: per-view reports, rejected corners, coverage, the result, its text.
 
-``format_report`` lives here, beside the result it formats (``CameraCalibrationResult.summary`` calls it).
+``format_report`` (the full text, per-view table included) and ``format_brief`` (one line) live here, beside the
+result they format (``CameraCalibrationResult.summary`` calls ``format_report``).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 from rgbt.calibration import CameraModel
 from rgbt.intrinsics.quality import Verdict, format_quality
 
-__all__ = ["CameraCalibrationResult", "Coverage", "RejectedCorner", "ViewReport", "format_report"]
+__all__ = ["CameraCalibrationResult", "Coverage", "RejectedCorner", "ViewReport", "format_brief", "format_report"]
 
 
 @dataclass
@@ -160,4 +161,24 @@ def format_report(result: CameraCalibrationResult, max_views: int | None = None)
         lines.append(f"  warning: {w}")
     if result.verdict is not None:
         lines += ["  " + line for line in format_quality(result.verdict.to_dict())]
+    return "\n".join(lines)
+
+
+def format_brief(result: CameraCalibrationResult) -> str:
+    """One line: model, size, views and points used, RMS, focal lengths (± one sigma), coverage, the quality
+    verdict (with its first reason when not good); then one ``warning:`` line per warning, if any. What
+    ``rgbt calibrate`` and ``rgbt calibrate-camera`` print without ``--verbose`` (``format_report`` with it)."""
+    cam, s = result.camera, result.std
+    K = cam.K
+    n_bad = len(result.rejected_views)
+    parts = [f"{result.name}: {cam.model}, {cam.width}x{cam.height}, {cam.views_used} views"
+             + (f" ({n_bad} not used)" if n_bad else ""),
+             f"{cam.extra.get('points_used', 0)} points", f"RMS {cam.rms_px:.3f} px",
+             f"fx {K[0, 0]:.1f} ± {s['fx']:.2f}, fy {K[1, 1]:.1f} ± {s['fy']:.2f}",
+             f"coverage {result.coverage.fraction:.0%}"]
+    v = result.verdict
+    if v is not None:
+        parts.append(f"quality {v.status}" + (f" ({v.reasons[0]})" if v.status != "good" and v.reasons else ""))
+    lines = [", ".join(parts)]
+    lines += [f"  warning: {w}" for w in result.warnings]
     return "\n".join(lines)

@@ -110,7 +110,11 @@ def _gather_views(
     valid_ids = set(int(i) for i in board.tag_ids) if getattr(board, "type", "") == "apriltag_grid" else None
     for i, item in enumerate(items):
         if isinstance(item, BaseException):
-            reports.append(ViewReport(i, _error_path(item), 0, "skipped", f"unreadable: {item}"))
+            where = _error_path(item)
+            msg = str(item)
+            if where and msg.startswith(f"{where}: "):  # the row names the file already: once per line
+                msg = msg[len(where) + 2:]
+            reports.append(ViewReport(i, where, 0, "skipped", f"unreadable: {msg}"))
             continue
         keys, uv, path, size, det_reason = _as_points(item, include_centres)
         label = Path(path).name if path else f"view {i}"
