@@ -43,8 +43,13 @@ __all__ = [
 ]
 
 SIDECAR_SCHEMA = "rgbt.calibration-errors/1"
-# keys of per-point lists: they move to the sidecar (everything else stays in calibration.json)
+# keys of per-point lists: they move to the sidecar (everything else stays in calibration.json, e.g. the resize
+# sweep's "points", a count)
 _BULKY = ("dx", "dy", "pair_index", "points")
+
+
+def _bulky(key: str, value: Any) -> bool:
+    return key in _BULKY and isinstance(value, list)
 
 
 def sidecar_path(calibration_path: str | Path) -> Path:
@@ -55,11 +60,12 @@ def sidecar_path(calibration_path: str | Path) -> Path:
 
 def compact_errors(errors: dict[str, Any], sidecar_name: str | None = None) -> dict[str, Any]:
     """A copy of a calibration's ``errors`` without the per-point lists (``dx``, ``dy``, ``pair_index``,
-    coverage ``points``), with ``"details": sidecar_name`` naming the file that holds them."""
+    coverage ``points``; a number under one of these names stays), with ``"details": sidecar_name`` naming the
+    file that holds them."""
 
     def strip(x: Any) -> Any:
         if isinstance(x, dict):
-            return {k: strip(v) for k, v in x.items() if k not in _BULKY}
+            return {k: strip(v) for k, v in x.items() if not _bulky(k, v)}
         if isinstance(x, list):
             return [strip(v) for v in x]
         return x
@@ -72,7 +78,7 @@ def compact_errors(errors: dict[str, Any], sidecar_name: str | None = None) -> d
 
 def _has_bulk(x: Any) -> bool:
     if isinstance(x, dict):
-        return any(k in _BULKY for k in x) or any(_has_bulk(v) for v in x.values())
+        return any(_bulky(k, v) for k, v in x.items()) or any(_has_bulk(v) for v in x.values())
     if isinstance(x, list):
         return any(_has_bulk(v) for v in x)
     return False

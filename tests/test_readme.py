@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import re
+import runpy
 import shlex
 import subprocess
 import sys
@@ -29,6 +30,7 @@ import pytest
 import yaml
 
 from rgbt.board import Board
+from rgbt.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -78,6 +80,20 @@ def test_yaml_blocks_are_boards():
         if info == "yaml":
             for doc in yaml.safe_load_all(code):
                 Board.from_dict(doc, source=f"README.md:{line}")
+
+
+def test_default_outputs_are_git_ignored():
+    """Where the commands write without --out (``rgbt demo``, and the README's commands after it, into demo_out/;
+    scripts/train_segmentation.py into runs/) are folders .gitignore covers: nothing lands untracked in a checkout."""
+    ignored = {line.strip() for line in (ROOT / ".gitignore").read_text().splitlines()
+               if line.strip() and not line.startswith("#")}
+    demo = build_parser().parse_args(["demo"]).out
+    train = runpy.run_path(str(ROOT / "scripts" / "train_segmentation.py"))["parse_args"](["--shards", "x"]).out
+    for default in (demo, train):
+        assert not default.is_absolute() and f"/{default.parts[0]}/" in ignored, (default, sorted(ignored))
+    runs = "".join(code for _, info, code in readme_blocks(README.read_text()) if info == "bash")
+    outs = re.findall(r"--out (\S+)", runs)
+    assert outs and {Path(m).parts[0] for m in outs} == {"demo_out"}, outs  # the README's runnable commands
 
 
 def _env() -> dict[str, str]:

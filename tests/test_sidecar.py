@@ -80,6 +80,8 @@ def test_split_calibration_file_is_idempotent(tmp_path):
     split_calibration_file(path, evidence={"checks": {"scene_000": {"distance_m": 25.0}}})
     assert load_sidecar(path)["evidence"]["checks"]["scene_000"]["distance_m"] == 25.0
     assert compact_errors({"a": {"dx": [1], "b": [{"points": [2], "c": 3}]}}) == {"a": {"b": [{"c": 3}]}}
+    # a count under a per-point name stays: the resize sweep's rows ("points": common points found)
+    assert compact_errors({"sweep": [{"scale": 0.5, "points": 812}]}) == {"sweep": [{"scale": 0.5, "points": 812}]}
 
 
 class _Pair:
