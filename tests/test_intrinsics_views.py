@@ -68,7 +68,7 @@ def test_too_few_views_error_says_why(rig, views_by_camera):
     assert msg.startswith("thermal camera (a): only 3 usable views of 6 (need at least 4)")
     assert "few.png" in msg and "too few points" in msg
     assert "blank.png" in msg and "no tags" in msg
-    assert "a/bad.png: cannot decode image" in msg and "bad.png" in msg.split("not usable:")[1]
+    assert "unreadable: cannot decode image: bad.png" in msg and msg.count("bad.png") == 1  # the file named once
     assert isinstance(e.value, ValueError)
 
 

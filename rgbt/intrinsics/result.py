@@ -178,7 +178,7 @@ def format_brief(result: CameraCalibrationResult) -> str:
              f"coverage {result.coverage.fraction:.0%}"]
     v = result.verdict
     if v is not None:
-        parts.append(f"quality {v.status}" + (f" ({v.reasons[0]})" if v.status != "good" and v.reasons else ""))
+        parts.append(f"quality: {v.status}" + (f" ({v.reasons[0]})" if v.status != "good" and v.reasons else ""))
     lines = [", ".join(parts)]
     lines += [f"  warning: {w}" for w in result.warnings]
     return "\n".join(lines)
