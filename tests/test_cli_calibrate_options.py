@@ -149,7 +149,8 @@ def test_calibrate_manifest_and_outlier_px(tiny, tmp_path, capsys):
     assert _calibrate(tiny, loose, *argv, "--force", images=False) == 0
     assert "failed its quality check; written anyway (--force)" in capsys.readouterr().out
     kept = _load(loose)
-    assert "wrong" in kept["errors"]["extrinsics"]["inlier_pairs"] and not kept["errors"]["extrinsics"]["rejected_pairs"]
+    solved = kept["errors"]["extrinsics"]
+    assert "wrong" in solved["inlier_pairs"] and not solved["rejected_pairs"]
     assert kept["quality"]["status"] == "failed" and kept["quality"]["forced"] is True
     assert kept["extrinsics"]["t_m"] != ext["t_m"]
 

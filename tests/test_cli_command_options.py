@@ -107,8 +107,9 @@ def test_report_overlay_of_given_images(tmp_path, capsys):
     assert (tmp_path / "default" / "report.txt").exists()
     capsys.readouterr()
     for name in ("scene_0", "scene_1"):
-        assert main(["report", str(cal), "--out", str(tmp_path / name), "--rgb-image", str(tmp_path / f"cal/rgb/{name}.jpg"),
-                     "--thermal-image", str(tmp_path / f"cal/thermal/{name}.png")]) == 0
+        rgb, thermal = tmp_path / f"cal/rgb/{name}.jpg", tmp_path / f"cal/thermal/{name}.png"
+        assert main(["report", str(cal), "--out", str(tmp_path / name), "--rgb-image", str(rgb),
+                     "--thermal-image", str(thermal)]) == 0
         assert f"wrote {tmp_path / name / 'overlay.png'}" in capsys.readouterr().out
     a, b = (cv2.imread(str(tmp_path / n / "overlay.png")) for n in ("scene_0", "scene_1"))
     assert a.shape == b.shape and np.abs(a.astype(int) - b.astype(int)).mean() > 2.0  # two different scenes
