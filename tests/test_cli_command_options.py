@@ -36,8 +36,8 @@ def _detect(d, capsys, *argv):
     return rc, capsys.readouterr().out
 
 
-def _corner_rms(d, truth, capsys, refine):
-    rc, out = _detect(d, capsys, d / "dark_tags.png", "--json", "--refine", refine)
+def _corner_rms(d, truth, capsys, *argv):
+    rc, out = _detect(d, capsys, d / "dark_tags.png", "--json", *argv)
     assert rc == 0
     (j,) = json.loads(out)
     ids, corners = np.array(j["ids"]), np.array(j["corners"])
@@ -49,7 +49,7 @@ def _corner_rms(d, truth, capsys, refine):
 def test_detect_refine(board_image, capsys):
     """--refine: the sub-pixel method decides the corner error against the exact truth."""
     d, truth = board_image
-    rms = {r: _corner_rms(d, truth, capsys, r) for r in ("none", "subpix", "edges", "template")}
+    rms = {r: _corner_rms(d, truth, capsys, "--refine", r) for r in ("none", "subpix", "edges", "template")}
     assert rms["none"] > 0.5  # measured 0.76 px: the decoder's corners
     assert 0.1 < rms["subpix"] < 0.45  # measured 0.29 px (cv2.cornerSubPix)
     assert rms["edges"] < 0.04 and rms["template"] < 0.042  # measured 0.026 and 0.028 px
@@ -177,3 +177,24 @@ def test_demo_seed_distance_and_no_training_scenes(tmp_path, capsys):
     # the estimate is near the seed-1 truth, in the printed table too
     assert np.linalg.norm(cal.extrinsics.t_m - truth.extrinsics.t_m) < 5e-3
     shutil.rmtree(out)
+
+
+# ------------------------------------------------------------------------------------------ inspect, --version
+def test_inspect_json_of_a_calibration(data, capsys):
+    """inspect --json: the calibration's summary as JSON (its geometry hash, both cameras)."""
+    cal = data / "calibration.json"
+    assert main(["inspect", "--json", str(cal)]) == 0
+    (info,) = json.loads(capsys.readouterr().out)
+    assert info["kind"] == "calibration" and info["geometry_hash"] == load_calibration(cal).geometry_hash()
+    assert info["thermal"]["image_size"] == [160, 128] and info["rgb"]["image_size"] == [800, 600]
+    assert main(["inspect", str(cal)]) == 0
+    assert "rgbt calibration" in capsys.readouterr().out
+
+
+def test_version(capsys):
+    """rgbt --version: the package's version."""
+    import rgbt
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"rgbt {rgbt.__version__}"
