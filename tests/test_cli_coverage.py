@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import functools
 from pathlib import Path
 
 from rgbt.cli import build_parser
@@ -25,10 +26,12 @@ TESTS = Path(__file__).resolve().parent
 CALIBRATE = "tests/test_cli_calibrate_options.py::"
 EXPORT = "tests/test_cli_export_options.py::"
 OTHERS = "tests/test_cli_command_options.py::"
+# calibrate with given cameras and a skipped image
+HOSTILE = "tests/test_hostile_commands.py::test_calibrate_skips_an_unreadable_image_writes_and_exits_3"
 
 COMMANDS = {
     "board": "tests/test_commands_board.py::test_board_command_writes_true_scale_svg_and_png",
-    "calibrate": "tests/test_hostile_commands.py::test_calibrate_skips_an_unreadable_image_writes_and_exits_3",
+    "calibrate": HOSTILE,
     "calibrate-camera": "tests/test_commands_calibrate_camera.py::test_cli_calibrates_a_folder_and_skips_a_bad_image",
     "demo": OTHERS + "test_demo_seed_distance_and_no_training_scenes",
     "detect": "tests/test_commands_detect.py::test_cli_text_json_and_exit_codes",
@@ -54,9 +57,8 @@ OPTIONS = {
     ("calibrate", "--report"): CALIBRATE + "test_calibrate_lens_models_solver_centres_and_report",
     ("calibrate", "--model-rgb"): CALIBRATE + "test_calibrate_lens_models_solver_centres_and_report",
     ("calibrate", "--model-thermal"): CALIBRATE + "test_calibrate_lens_models_solver_centres_and_report",
-    ("calibrate", "--rgb-camera"): "tests/test_hostile_commands.py::test_calibrate_skips_an_unreadable_image_writes_and_exits_3",
-    ("calibrate", "--thermal-camera"):
-        "tests/test_hostile_commands.py::test_calibrate_skips_an_unreadable_image_writes_and_exits_3",
+    ("calibrate", "--rgb-camera"): HOSTILE,
+    ("calibrate", "--thermal-camera"): HOSTILE,
     ("calibrate", "--distance-m"): CALIBRATE + "test_calibrate_check_scenes_and_strict",
     ("calibrate", "--extrinsics"): CALIBRATE + "test_calibrate_lens_models_solver_centres_and_report",
     ("calibrate", "--outlier-px"): CALIBRATE + "test_calibrate_manifest_and_outlier_px",
@@ -70,8 +72,7 @@ OPTIONS = {
     ("calibrate", "--backend"): CALIBRATE + "test_calibrate_backend_pupil_without_the_package",
     ("calibrate", "--strict"): CALIBRATE + "test_calibrate_check_scenes_and_strict",
     ("calibrate", "--force"): CALIBRATE + "test_calibrate_manifest_and_outlier_px",
-    ("calibrate", "--no-progress"):
-        "tests/test_hostile_commands.py::test_calibrate_skips_an_unreadable_image_writes_and_exits_3",
+    ("calibrate", "--no-progress"): HOSTILE,
     # calibrate-camera
     ("calibrate-camera", "--board"): COMMANDS["calibrate-camera"],
     ("calibrate-camera", "--images"): COMMANDS["calibrate-camera"],
@@ -152,6 +153,7 @@ def commands() -> list[str]:
     return sorted(sub.choices)
 
 
+@functools.cache
 def cli_test_functions() -> dict[str, str]:
     """"tests/FILE.py::name" -> source of every ``test_*`` function and fixture of the test files and every
     function of helpers.py and conftest.py (module level, by AST)."""
