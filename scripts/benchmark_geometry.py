@@ -14,7 +14,7 @@ Cases:
 
 Usage::
 
-    python scripts/benchmark_geometry.py [--repeats 7] [--json out.json]
+    python scripts/benchmark_geometry.py [--repeats 7] [--json out.json] [--rgb-size 800x600 --thermal-size 160x128]
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ try:
 except ImportError:  # run from a checkout without installing the package
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmark import make_inputs, time_interleaved  # noqa: E402
+from benchmark import _size, make_inputs, time_interleaved  # noqa: E402
 
 from rgbt.dataset import RGBTDataset, RGBTPair  # noqa: E402
 from rgbt.io.xmp import dji_xmp_packet, jpeg_with_xmp  # noqa: E402
@@ -72,6 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--copies", type=int, default=6, help="XMP variants cycled (more than the warp's 4 cached planes)")
+    ap.add_argument("--rgb-size", type=_size, default=(8000, 6000), metavar="WxH", help="RGB JPEG size (default "
+                    "8000x6000; smaller for a quick check)")
+    ap.add_argument("--thermal-size", type=_size, default=(640, 512), metavar="WxH", help="thermal PNG size")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -80,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="rgbt-bench-geom-") as tmp:
         root = Path(tmp)
         t0 = time.perf_counter()
-        rgb, th, cal, _ = make_inputs(root, (8000, 6000), (640, 512))
+        rgb, th, cal, _ = make_inputs(root, args.rgb_size, args.thermal_size)
         copies = _xmp_copies(rgb, args.copies)
         depth_dir = root / "depth"
         depth_dir.mkdir()
@@ -103,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         assert last["metadata"]["meta"]["plane"]["source"] == "metadata:ground"
     results["timing"] = timing
     base = timing["fixed"]
-    print(f"per sample, one thread, median of {args.repeats * len(copies)} (8000x6000 JPEG + 640x512 PNG):")
+    (rw, rh), (tw, th_) = args.rgb_size, args.thermal_size
+    print(f"per sample, one thread, median of {args.repeats * len(copies)} ({rw}x{rh} JPEG + {tw}x{th_} PNG):")
     for k, t in timing.items():
         extra = (f"  {100 * (t['wall_s'] / base['wall_s'] - 1):+.1f}% wall, "
                  f"{100 * (t['cpu_s'] / base['cpu_s'] - 1):+.1f}% CPU over fixed") if k != "fixed" else ""

@@ -6,7 +6,7 @@ camera. Planes from metadata go through DJI XMP precision (two decimals), as a r
 
 Usage::
 
-    python scripts/geometry_truth.py [--baseline-cm 6] [--json out.json]
+    python scripts/geometry_truth.py [--json out.json] [--quick]
 """
 
 from __future__ import annotations
@@ -46,15 +46,20 @@ def _rms(e: np.ndarray) -> float:
     return float(np.sqrt((e**2).mean())) if len(e) else math.nan
 
 
-def ground(rig, label: str) -> list[dict[str, Any]]:
+ALTITUDES_M = (8.0, 10.0, 12.0, 15.0, 25.0, 40.0)
+PITCHES_DEG = (-30.0, -45.0, -60.0, -75.0, -90.0)
+
+
+def ground(rig, label: str, altitudes: tuple[float, ...] = ALTITUDES_M,
+           pitches: tuple[float, ...] = PITCHES_DEG) -> list[dict[str, Any]]:
     warp = RGBTWarp(rig.calibration(30.0), distance_m=30.0)
     h = rig.thermal.image_size[1]
     rows_out = []
     print(f"\nground scenes, {label}: fixed 30 m vs geometry='metadata' (output px)")
     print(f"  {'alt':>5} {'pitch':>6} {'roll':>5} {'tags':>5} | fixed: {'near max':>8} {'near med':>8} {'rms':>6} | "
           f"metadata: {'rms':>7} {'max':>7}")
-    for alt in (8.0, 10.0, 12.0, 15.0, 25.0, 40.0):
-        for pitch in (-30.0, -45.0, -60.0, -75.0, -90.0):
+    for alt in altitudes:
+        for pitch in pitches:
             roll = 4.0 if pitch > -90 else 0.0
             scene = ground_scene(rig, alt, pitch, roll, 37.0, seed=int(alt * 10 - pitch), render=False)
             md = DroneMetadata(relative_altitude_m=round(alt, 2), gimbal_pitch_deg=round(pitch, 2),
@@ -74,12 +79,12 @@ def ground(rig, label: str) -> list[dict[str, Any]]:
     return rows_out
 
 
-def two_planes(rig) -> dict[str, Any]:
+def two_planes(rig, n: int = 3) -> dict[str, Any]:
     warp = RGBTWarp(rig.calibration(30.0), distance_m=30.0)
     warp_t = RGBTWarp(rig.calibration(30.0), distance_m=30.0, depth_camera="thermal")
     out: dict[str, Any] = {"scenes": []}
     print("\ntwo-plane scenes (wall + nearer panel), output px RMS over all visible tag corners:")
-    for near, far, seed in ((2.5, 15.0, 0), (3.0, 20.0, 1), (1.5, 8.0, 2)):
+    for near, far, seed in ((2.5, 15.0, 0), (3.0, 20.0, 1), (1.5, 8.0, 2))[:n]:
         scene = two_plane_scene(rig, near, far, seed=seed, render=False)
         single = [(f"true plane {k}", Plane(tuple(p.normal), p.distance_m)) for k, p in enumerate(scene.planes)]
         best = min((_rms(_errors(rig, scene, warp, plane=Plane((0, 0, 1), d))[0]), d)
@@ -100,12 +105,12 @@ def two_planes(rig) -> dict[str, Any]:
     return out
 
 
-def scores(rig) -> dict[str, Any]:
+def scores(rig, n: int = 3) -> dict[str, Any]:
     cal = rig.calibration(30.0)
     warp = RGBTWarp(cal, distance_m=30.0)
     out: dict[str, Any] = {"scenes": []}
     print("\nregistration score (rendered ground scenes; shift = where the RGB content sits, output px):")
-    for alt, pitch, seed in ((9.0, -45.0, 1), (12.0, -60.0, 2), (15.0, -35.0, 3)):
+    for alt, pitch, seed in ((9.0, -45.0, 1), (12.0, -60.0, 2), (15.0, -35.0, 3))[:n]:
         scene = ground_scene(rig, alt, pitch, 2.0, 20.0, seed=seed)
         plane = Plane(tuple(scene.planes[0].normal), scene.planes[0].distance_m)
         rgb = torch.from_numpy(scene.rgb).permute(2, 0, 1)[None].float() / 255
@@ -137,15 +142,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--realdata", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "realdata")
+    ap.add_argument("--quick", action="store_true",
+                    help="a few cases of each table only (one baseline, 4 ground scenes, one two-plane and one score "
+                         "scene): a check that it runs, not the issue's numbers")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     results: dict[str, Any] = {}
-    for cm in (6.0, 2.5):
+    grid = {"altitudes": (10.0, 25.0), "pitches": (-45.0, -90.0)} if args.quick else {}
+    for cm in (6.0,) if args.quick else (6.0, 2.5):
         rig = make_rig(0, rgb_size=(2400, 1800), baseline_m=cm / 100)
         results[f"ground_baseline_{cm:g}cm"] = ground(rig, f"baseline {cm:g} cm, thermal 640x512 "
-                                                           f"(f = {rig.thermal.K[0, 0]:.0f} px)")
-    results["two_planes"] = two_planes(make_rig(1, rgb_size=(1280, 960), baseline_m=0.05))
-    results["score"] = scores(make_rig(0, rgb_size=(1280, 960), baseline_m=0.06))
+                                                           f"(f = {rig.thermal.K[0, 0]:.0f} px)", **grid)
+    n = 1 if args.quick else 3
+    results["two_planes"] = two_planes(make_rig(1, rgb_size=(1280, 960), baseline_m=0.05), n)
+    results["score"] = scores(make_rig(0, rgb_size=(1280, 960), baseline_m=0.06), n)
     m2ea = args.realdata / "m2ea_dji_irmapper" / "M2EA_IR.JPG"
     if m2ea.is_file():
         md = read_drone_metadata(m2ea)
