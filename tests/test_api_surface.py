@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -56,3 +59,28 @@ def test_inventory_lists_every_public_module():
             if new:
                 unlisted.append(f"{m.name}: {new}")
     assert not unlisted, f"public modules/names missing from tests/api_surface.json: {unlisted}"
+
+
+_FRESH = r"""
+import importlib, json, sys
+import rgbt
+lazy = [n for n in rgbt._EXPORTS if n not in vars(rgbt)]  # not bound yet: rgbt.X goes through __getattr__
+heavy = sorted(m for m in ("rgbt.dataset", "rgbt.export", "rgbt.detect", "torch") if m in sys.modules)
+bad = [n for n, mod in rgbt._EXPORTS.items()
+       if getattr(rgbt, n) is not getattr(importlib.import_module(f"rgbt.{mod}"), n)]
+print(json.dumps({"names": len(rgbt._EXPORTS), "lazy": len(lazy), "heavy_at_import": heavy, "bad": bad}))
+"""
+
+
+def test_every_lazy_export_resolves_in_a_fresh_interpreter():
+    """``import rgbt; rgbt.X`` for every name of ``rgbt._EXPORTS`` (not only those in api_surface.json), in a
+    process where nothing else imported the submodules first: each is the object its module defines, reached
+    through the module ``__getattr__``, and ``import rgbt`` alone loads neither torch nor the dataset."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(rgbt.__file__).parents[1]),
+                                                        os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, "-c", _FRESH], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(proc.stdout)
+    assert res["bad"] == [] and res["names"] == len(rgbt._EXPORTS) >= 40
+    assert res["lazy"] == res["names"], "a name is bound at import time, so the lazy path is not what users take"
+    assert res["heavy_at_import"] == []
