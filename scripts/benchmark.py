@@ -175,13 +175,15 @@ def _children_rss_mb() -> float:
     return total
 
 
-def loader_throughput(ds: RGBTDataset, workers: int, warmup: int) -> dict[str, float]:
+def loader_throughput(ds: RGBTDataset, workers: int, warmup: int, start_method: str | None = None) -> dict[str, float]:
     """Samples/s of a DataLoader after ``warmup`` samples, and the workers' RSS along the run.
 
     glibc keeps freed multi-MB buffers on the heap for a while (its mmap threshold adapts), so RSS
-    first climbs to a plateau; flat means no growth over the second half of the run.
+    first climbs to a plateau; flat means no growth over the second half of the run. ``start_method``: how the
+    workers start (None: the platform's default, fork on Linux).
     """
-    loader = DataLoader(ds, batch_size=1, num_workers=workers, persistent_workers=workers > 0, timeout=600)
+    loader = DataLoader(ds, batch_size=1, num_workers=workers, persistent_workers=workers > 0, timeout=600,
+                        multiprocessing_context=start_method if workers > 0 else None)
     it = iter(loader)
     for _ in range(warmup):
         next(it)
@@ -219,6 +221,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="timed calls for kornia's two-step, which is slow at 48 MP (default 2; quick 1)")
     ap.add_argument("--samples", type=int, default=None, help="DataLoader samples (default 1000; quick 40)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--start-method", choices=("fork", "spawn", "forkserver"), default=None,
+                    help="DataLoader worker start method (default: the platform's; spawn where OpenCV already ran "
+                         "in this process, as in a test)")
     ap.add_argument("--rgb-size", type=_size, default=(8000, 6000), help="WxH of the RGB JPEG")
     ap.add_argument("--thermal-size", type=_size, default=(640, 512), help="WxH of the thermal image")
     ap.add_argument("--noise", type=float, default=6.0, help="sensor noise of the synthetic JPEG (grey levels)")
@@ -302,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
         pairs = [RGBTPair(rgb_path, th_path)] * samples
         warmup = min(10, max(1, samples // 10))
         big = RGBTDataset(pairs + [RGBTPair(rgb_path, th_path)] * warmup, cal_path, distance_m=30.0)
-        lt = loader_throughput(big, args.workers, warmup)
+        lt = loader_throughput(big, args.workers, warmup, args.start_method)
         results["dataloader"] = {"workers": args.workers, **lt}
         print(f"\nDataLoader, {args.workers} workers: {lt['samples_per_s']:.2f} samples/s over {lt['samples']} "
               f"samples ({lt['seconds']:.1f} s)\n  workers' RSS (all together): {lt['rss_warm_mb']:.0f} MB after "

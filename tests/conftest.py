@@ -92,3 +92,20 @@ def flight_b(tmp_path_factory):
     out = generate_dataset(tmp_path_factory.mktemp("rig_b"), n_board=12, n_facade=3, seed=5,
                            rgb_size=(2000, 1500), baseline_m=0.03, board=PAPER_BOARD, progress=False)
     return out, calibrate_flight(out), load_ground_truth(out)
+
+
+# --- cli/flaky (issue 13): every test starts from the same global random state
+@pytest.fixture(autouse=True)
+def _seeded_global_random():
+    """``random``, numpy's legacy global generator and torch's default generator seeded before every test: a test
+    that draws from them without a generator of its own (``torch.rand(...)``) draws the same numbers on every run,
+    whatever ran before it."""
+    import random
+
+    import numpy as np
+    import torch
+
+    random.seed(0)
+    np.random.seed(0)
+    torch.manual_seed(0)
+    yield

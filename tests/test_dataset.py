@@ -326,23 +326,37 @@ def _children_rss_mb() -> float:
 
 
 def test_worker_memory_stays_flat(folder):
-    """Two persistent workers over 400 samples: their RSS after warm-up does not grow per sample."""
+    """Two persistent workers over 400 samples: after the warm-up their RSS does not grow with the samples made.
+
+    A leak grows the workers' RSS in proportion to the samples, so it shows in both halves of the run after the
+    warm-up; the allocator's high-water mark (glibc's adaptive mmap threshold: a one-off rise to a plateau, see
+    scripts/memcheck.py) shows in one half at most. So the smaller of the two halves' growths is held to a bound
+    in units of a sample (its tensors' bytes, 0.5 MB here), not of an allocator: a leak of a quarter of every
+    sample fails. Measured: +3.4 and -0.6 MB (bound 19.5 MB); one thermal-size channel (80 KB) kept per sample
+    as a planted leak grew both halves by 25 and 29 MB and failed.
+    """
     base = [RGBTPair(folder / f"rgb/{i:04d}.jpg", folder / f"thermal/{i:04d}.png", folder / f"masks/{i:04d}.png")
             for i in range(N_PAIRS)]
     ds = RGBTDataset(base * 100, folder / "calibration.json", distance_m=30.0)
+    s = ds[0]
+    sample_bytes = sum(s[k].numel() * s[k].element_size() for k in ("image", "valid", "mask"))
     loader = DataLoader(ds, batch_size=4, num_workers=2, persistent_workers=True, timeout=120,
                         multiprocessing_context="spawn")  # see test_pickles_small_and_workers_match
     it = iter(loader)
     t0 = time.perf_counter()
-    for _ in range(25):
+    for _ in range(20):
         next(it)
-    warm = _children_rss_mb()
-    n = 25
+    rss = [_children_rss_mb()]
+    n = 20
     for _ in it:
         n += 1
-    end = _children_rss_mb()
-    assert n == 100 and warm > 0
-    assert end - warm < 16.0, (warm, end, time.perf_counter() - t0)
+        if n in (60, 100):
+            rss.append(_children_rss_mb())
+    assert n == 100 and rss[0] > 0 and len(rss) == 3
+    per_half = 40 * 4  # samples in each half after the warm-up
+    bound_mb = 0.25 * sample_bytes * per_half / 2**20
+    growth = (rss[1] - rss[0], rss[2] - rss[1])
+    assert min(growth) < bound_mb, (rss, growth, bound_mb, time.perf_counter() - t0)
     del it, loader
 
 
@@ -443,8 +457,9 @@ def test_benchmark_script_small(tmp_path, capsys):
     out = tmp_path / "bench.json"
     cv_threads = cv2.getNumThreads()
     try:
+        # spawn: OpenCV already ran in this process, and a forked worker can hang on its thread pool's locks
         assert bench.main(["--quick", "--rgb-size", "800x600", "--thermal-size", "160x128", "--samples", "6",
-                           "--json", str(out)]) == 0
+                           "--start-method", "spawn", "--json", str(out)]) == 0
     finally:
         cv2.setNumThreads(cv_threads)  # main() pins OpenCV to one thread, as in a worker
     res = json.loads(out.read_text())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import tarfile
@@ -23,11 +24,28 @@ from rgbt.export import ExportError, export_dataset, iter_shards, read_manifest
 
 
 # ---------------------------------------------------------------------------------------------- never destroy
+def _shard_files(out, links):
+    """{shard name: (inode, mtime_ns, sha256)}; each shard is also hard-linked into ``links``, so that its inode
+    stays taken: a shard written again (a new file renamed into place) cannot get the same inode back."""
+    links.mkdir(exist_ok=True)
+    res = {}
+    for p in out.glob("shard-*.tar"):
+        st = p.stat()
+        link = links / f"{p.name}.{st.st_ino}"
+        if not link.exists():
+            os.link(p, link)
+        res[p.name] = (st.st_ino, st.st_mtime_ns, sha256_of(p))
+    return res
+
+
 def test_existing_export_is_kept_unless_asked(data, tmp_path, capsys):
+    """Refusals and --resume leave every shard as it was (same file, same bytes); --overwrite writes each again,
+    byte-identical. "Written again" is a new file in place (another inode), not a newer mtime: that needs no
+    timestamp resolution from the filesystem."""
     ds = export_source(data)
-    out = tmp_path / "out"
+    out, links = tmp_path / "out", tmp_path / "links"
     export_dataset(ds, out, samples_per_shard=1, progress=False)
-    before = {p.name: (p.stat().st_mtime_ns, sha256_of(p)) for p in out.glob("shard-*.tar")}
+    before = _shard_files(out, links)
     assert len(before) == 3
     with pytest.raises(ExportError, match="--resume"):
         export_dataset(ds, out, samples_per_shard=1, progress=False)
@@ -35,19 +53,19 @@ def test_existing_export_is_kept_unless_asked(data, tmp_path, capsys):
             str(data / "calibration.json"), "--distance-m", "30", "--out", str(out), "--samples-per-shard", "1",
             "--quiet"]
     assert main(args) == 2 and "already holds 3 finished shard" in capsys.readouterr().err
-    assert {p.name: (p.stat().st_mtime_ns, sha256_of(p)) for p in out.glob("shard-*.tar")} == before
+    assert _shard_files(out, links) == before
     # other settings into the same folder: refused, even with --resume
     with pytest.raises(ExportError, match="other inputs or settings"):
         export_dataset(ds, out, samples_per_shard=2, resume=True, progress=False)
-    assert {p.name: (p.stat().st_mtime_ns, sha256_of(p)) for p in out.glob("shard-*.tar")} == before
+    assert _shard_files(out, links) == before
     # --resume keeps them all
     res = export_dataset(ds, out, samples_per_shard=1, resume=True, progress=False)
     assert res.shards_written == [] and len(res.shards_resumed) == 3 and res.exit_code == 0
-    assert {p.name: (p.stat().st_mtime_ns, sha256_of(p)) for p in out.glob("shard-*.tar")} == before
-    # --overwrite writes them again: byte-identical
+    assert _shard_files(out, links) == before
+    # --overwrite writes them again: byte-identical, each a new file
     assert main([*args, "--overwrite"]) == 0
-    after = {p.name: (p.stat().st_mtime_ns, sha256_of(p)) for p in out.glob("shard-*.tar")}
-    assert all(after[k][1] == before[k][1] and after[k][0] != before[k][0] for k in before)
+    after = _shard_files(out, links)
+    assert all(after[k][2] == before[k][2] and after[k][0] != before[k][0] for k in before)
     # --overwrite with other settings replaces the export
     res = export_dataset(ds, out, samples_per_shard=2, overwrite=True, progress=False)
     assert sorted(p.name for p in out.glob("shard-*.tar")) == ["shard-000000.tar", "shard-000001.tar"]

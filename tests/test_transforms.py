@@ -339,7 +339,9 @@ def test_as_dataset_transforms_with_workers(small_dataset_dir):
     assert s["image"].shape == p["image"].shape == (4, 128, 160)
     assert set(s["mask"].unique().tolist()) <= set(p["mask"].unique().tolist()) | {255}
     serial = [ds[i] for i in range(3)]
-    loader = torch.utils.data.DataLoader(ds, batch_size=None, num_workers=2)
+    # spawn: OpenCV ran in this process first, and a forked worker can hang on its thread pool's locks
+    loader = torch.utils.data.DataLoader(ds, batch_size=None, num_workers=2, timeout=120,
+                                         multiprocessing_context="spawn")
     for a, b in zip(serial, loader, strict=True):  # the same draw whatever process makes the sample
         assert torch.equal(a["image"], b["image"]) and torch.equal(a["mask"], b["mask"])
     # and on the batch after the loader (as on a GPU)
