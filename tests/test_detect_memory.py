@@ -64,14 +64,24 @@ def test_degenerate_quads_are_recognised_and_size_nothing():
 
 _MEMORY_SCRIPT = """
 import json, resource, sys
-limit = int(sys.argv[1])
-resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 import cv2
 import numpy as np
 cv2.setNumThreads(1)
 import rgbt.detect as D
 from rgbt.board import Board, load_board
 from rgbt.detect import backends, detector, tags, template
+def status_kb(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key + ":"):
+            return int(line.split()[1])
+# The budget is on top of what this process holds once its libraries are loaded (their address-space
+# reservations differ between builds and machines): limit = VmSize now + budget. The peak memory reported is
+# VmHWM (peak RSS) growth over the RSS now.
+base_rss_kb = status_kb("VmRSS")
+limit = status_kb("VmSize") * 1024 + int(sys.argv[1])
+resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+import atexit
+atexit.register(lambda: print("peak_growth_mb", (status_kb("VmHWM") - base_rss_kb) / 1024, file=sys.stderr))
 which = sys.argv[2]
 if which == "tiny_crop":  # detect(160x120 crop, min_detect_px=1) once tried 8.6 GB in GaussianBlur
     d = D.detect(np.load(sys.argv[3]), load_board(sys.argv[4]), camera="rgb", min_detect_px=1)
@@ -112,7 +122,13 @@ def tiny_crop(tmp_path_factory):
     return out / "small.npy", out / "board.yaml"
 
 
-def _run_limited(tmp_path: Path, *args: str, limit_gb: float = 2.0) -> subprocess.CompletedProcess:
+def _peak_growth_mb(res: subprocess.CompletedProcess) -> float:
+    return float(res.stderr.rsplit("peak_growth_mb", 1)[1].split()[0])
+
+
+def _run_limited(tmp_path: Path, *args: str, limit_gb: float = 1.5) -> subprocess.CompletedProcess:
+    """Run one case of ``_MEMORY_SCRIPT`` with ``limit_gb`` of address space beyond what the process holds after
+    its imports."""
     script = tmp_path / "limited.py"
     script.write_text(_MEMORY_SCRIPT)
     env = {**os.environ, "PYTHONPATH": str(Path(rgbt.__file__).resolve().parents[1]), "OMP_NUM_THREADS": "1",
@@ -123,13 +139,17 @@ def _run_limited(tmp_path: Path, *args: str, limit_gb: float = 2.0) -> subproces
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_AS is a Linux address-space limit")
 def test_memory_stays_bounded_under_an_address_space_limit(tmp_path, tiny_crop):
-    """The reported blow-ups, each in a process limited to 2 GB of address space (measured peaks: 0.33 GB for
-    the crop, 0.37 GB for top.png); and 40 big tags in one template fit under 1.2 GB (batched ~0.55 GB, in
-    one piece they need ~2 GB)."""
+    """The reported blow-ups, each in a process allowed 1.5 GB of address space beyond what it holds after its
+    imports (what libraries reserve differs between machines, so the limit is relative to that baseline), with
+    the peak RSS growth (VmHWM over the RSS after the imports) bounded at 1.5x its measured value: 6.7 MB for the
+    crop (it once tried 8.6 GB), 50 MB for top.png (once 23 GB); 40 big tags in one template fit 172 MB batched
+    under a 1 GB budget (in one piece they die there: 787 MB reached, 412 MB more asked for)."""
     res = _run_limited(tmp_path, "tiny_crop", str(tiny_crop[0]), str(tiny_crop[1]))
     assert res.returncode == 0 and res.stdout.startswith("ok"), res.stderr[-800:]
-    res = _run_limited(tmp_path, "many_big_tags", limit_gb=1.2)
+    assert _peak_growth_mb(res) < 10, res.stderr[-300:]
+    res = _run_limited(tmp_path, "many_big_tags", limit_gb=1.0)
     assert res.returncode == 0 and res.stdout.strip() == "ok 40", res.stderr[-800:]
+    assert _peak_growth_mb(res) < 260, res.stderr[-300:]
     top = REALDATA / "aprilgrid_rs_tag36h11" / "top.png"
     if top.is_file():
         bad = [q.tolist() for q in DEGENERATE_QUADS.values()]
@@ -137,3 +157,4 @@ def test_memory_stays_bounded_under_an_address_space_limit(tmp_path, tiny_crop):
                            json.dumps(bad))
         assert res.returncode == 0, res.stderr[-800:]
         assert [line.split()[0] for line in res.stdout.split("\n") if line] == ["ok", "ok"], res.stdout
+        assert _peak_growth_mb(res) < 75, res.stderr[-300:]
