@@ -106,8 +106,13 @@ def peak_mb():
         if line.startswith("VmHWM:"):
             return int(line.split()[1]) / 1024
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))  # a regression dies here instead of swapping
 from rgbt.io import ImageBudgetError, check_pixel_budget, decode_image, read_image, read_thermal
+def vm_size():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmSize:"):
+            return int(line.split()[1]) * 1024
+limit = vm_size() + (2 << 30)  # 2 GB beyond what the loaded libraries hold: a regression dies here, not swapping
+resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 p = Path(sys.argv[1])
 calls = [("read_image", lambda: read_image(p)), ("read_image_rgb", lambda: read_image(p, color=True)),
          ("read_thermal", lambda: read_thermal(p)), ("read_thermal_grey", lambda: read_thermal(p, "grey")),
@@ -152,8 +157,12 @@ def peak_mb():
         if line.startswith("VmHWM:"):
             return int(line.split()[1]) / 1024
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
-from rgbt.cli import main
+from rgbt.cli import build_parser, main
+build_parser()  # every command's modules loaded before the limit
+for line in open("/proc/self/status"):
+    if line.startswith("VmSize:"):
+        limit = int(line.split()[1]) * 1024 + (2 << 30)  # 2 GB beyond what the loaded libraries hold
+resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 rc = main(["detect", "--board", sys.argv[1], *sys.argv[2:], "--no-progress"])
 print("maxrss_mb", peak_mb(), file=sys.stderr)
 """
