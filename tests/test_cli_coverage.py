@@ -114,8 +114,8 @@ OPTIONS = {
     ("export", "--shard-index"): EXPORT + "test_export_num_shards_and_shard_index_split_the_work",
     ("export", "--workers"): EXPORT + "test_export_workers_give_the_same_shards",
     ("export", "--format"): "tests/test_export_layouts.py::test_cli_format_cmx_and_a_folder_in_the_way",
-    ("export", "--split"): "tests/test_export_layouts.py::test_cli_format_cmx_and_a_folder_in_the_way",
-    ("export", "--seed"): "tests/test_export_layouts.py::test_cli_format_cmx_and_a_folder_in_the_way",
+    ("export", "--split"): EXPORT + "test_export_split_and_seed_of_a_folder_layout",
+    ("export", "--seed"): EXPORT + "test_export_split_and_seed_of_a_folder_layout",
     ("export", "--engine"): "tests/test_export_ray_cluster.py::test_cli_export_on_the_cluster_matches_the_local_engine",
     ("export", "--ray-address"):
         "tests/test_export_ray_cluster.py::test_cli_export_on_the_cluster_matches_the_local_engine",

@@ -127,3 +127,20 @@ def test_export_mask_frame(data, tmp_path, capsys):
     capsys.readouterr()
     assert _export(data, tmp_path / "thermal_frame", "--masks", masks) == 3
     assert "800x600 but the calibration is for 160x128" in capsys.readouterr().err
+
+
+def test_export_split_and_seed_of_a_folder_layout(data, tmp_path):
+    """--format cmx --split train=0.34,test=0.66 --seed S: 1 of the 3 samples in train.txt, 2 in test.txt, which
+    one by the seed (the names shuffled by numpy's permutation of that seed)."""
+    perm = {s: np.random.default_rng(s).permutation(3).tolist() for s in range(20)}
+    a = 0
+    b = next(s for s in perm if perm[s][0] != perm[a][0])
+    lists = {}
+    for seed in (a, b):
+        out = tmp_path / f"cmx{seed}"
+        assert _export(data, out, "--format", "cmx", "--split", "train=0.34,test=0.66", "--seed", seed) == 0
+        lists[seed] = {k: (out / f"{k}.txt").read_text().split() for k in ("train", "test")}
+        assert len(lists[seed]["train"]) == 1 and len(lists[seed]["test"]) == 2
+        names = sorted(lists[seed]["train"] + lists[seed]["test"])
+        assert len(set(names)) == 3 and lists[seed]["train"] == [names[perm[seed][0]]]
+    assert lists[a]["train"] != lists[b]["train"]
