@@ -161,21 +161,22 @@ def test_demo_seed_distance_and_no_training_scenes(tmp_path, capsys):
     homography's plane, --scenes 0 no training folder (the tensor is served from a facade); --views/--facades
     the numbers of pairs rendered."""
     out = tmp_path / "demo"
-    rc = main(["demo", "--out", str(out), "--views", "10", "--facades", "1", "--scenes", "0", "--seed", "1",
-               "--rgb-size", "640x480", "--distance-m", "25", "--no-progress"])
+    rc = main(["demo", "--out", str(out), "--views", "8", "--facades", "1", "--scenes", "0", "--seed", "1",
+               "--rgb-size", "480x360", "--distance-m", "25", "--no-progress"])
     text = capsys.readouterr().out
     assert rc == 0, text
-    assert len(list((out / "flight/board/rgb").iterdir())) == 10
+    assert len(list((out / "flight/board/rgb").iterdir())) == 8
     assert len(list((out / "flight/facade/thermal").iterdir())) == 1
     assert not (out / "train").exists() and "serving an RGBT tensor from the first facade scene" in text
     truth = load_ground_truth(out / "flight")["rig"]
-    assert np.allclose(truth.extrinsics.t_m, make_rig(1, (640, 480)).t)
-    assert not np.allclose(truth.extrinsics.t_m, make_rig(0, (640, 480)).t)
+    assert np.allclose(truth.extrinsics.t_m, make_rig(1, (480, 360)).t)
+    assert not np.allclose(truth.extrinsics.t_m, make_rig(0, (480, 360)).t)
     cal = load_calibration(out / "calibration.json")
     assert cal.homography.distance_m == 25.0
     assert "--distance-m 25" in text and "far facades, H(25 m)" in text
-    # the estimate is near the seed-1 truth, in the printed table too
-    assert np.linalg.norm(cal.extrinsics.t_m - truth.extrinsics.t_m) < 5e-3
+    # the estimate is near the seed-1 truth (measured 0.96 mm; the seed-0 rig is 45 mm away)
+    assert np.linalg.norm(cal.extrinsics.t_m - truth.extrinsics.t_m) < 1.5e-3
+    assert "rig translation (mm)" in text
     shutil.rmtree(out)
 
 
