@@ -117,7 +117,7 @@ def test_calibrate_lens_models_solver_centres_and_report(tiny, tmp_path, capsys)
     five, four = _points_per_pair(_load(with_centres)), _points_per_pair(cal)
     assert set(five) == set(four) and len(four) == N_PAIRS // 2
     for pair in five:
-        assert 0.75 <= four[pair] / five[pair] <= 0.8, (pair, four[pair], five[pair])  # measured 0.8
+        assert four[pair] * 5 == five[pair] * 4, (pair, four[pair], five[pair])  # measured: exactly 4/5
     names = {p.name for p in rep.iterdir()}
     assert {"report.txt", "errors_scatter.png", "overlay.png", "per_view_rms.png"} <= names
     assert f"wrote {rep / 'report.txt'}" in text
@@ -163,8 +163,8 @@ def test_calibrate_check_scenes_and_strict(tiny, tmp_path, capsys):
     assert _calibrate(tiny, out, "--check-rgb", fl / "facade/rgb", "--check-thermal", fl / "facade/thermal",
                       "--check-board", fl / "facade_board.yaml", "--distance-m", "30") == 0
     checks = _load(out)["errors"]["checks"]
-    assert checks["homography"]["overall"]["n_points"] > 20
-    assert checks["homography"]["overall"]["rms"] < 1.0  # measured 0.3 px: the true cameras, a 30 m facade
+    assert checks["homography"]["overall"]["n_points"] == 200  # 40 tags x 5 points of the one facade
+    assert checks["homography"]["overall"]["rms"] < 0.43  # measured 0.285 px: the true cameras, H(30 m)
     rgb = tmp_path / "rgb"
     shutil.copytree(fl / "board/rgb", rgb)
     shutil.copy(rgb / "view_000.jpg", rgb / "view_099.jpg")

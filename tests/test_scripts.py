@@ -70,7 +70,8 @@ def test_benchmark_geometry_small(tmp_path, capsys, threads_restored):
     assert set(res["timing"]) == {"fixed", "metadata", "fixed + score", "depth"}
     assert all(t["wall_s"] > 0 and t["cpu_s"] > 0 for t in res["timing"].values())
     assert res["overhead_fixed"] == {"wall": 0.0, "cpu": 0.0}
-    assert res["overhead_metadata"]["cpu"] > -0.5  # the plane per sample is not free (measured +64 % at this size)
+    # a 1280x960 depth image per sample costs far more than the warp of a small JPEG (measured 50x the CPU)
+    assert res["timing"]["depth"]["cpu_s"] > 5 * res["timing"]["fixed"]["cpu_s"]
     text = capsys.readouterr().out
     assert "median of 5 (800x600 JPEG + 160x128 PNG)" in text and "over fixed" in text
 
@@ -85,13 +86,13 @@ def test_geometry_truth_quick(tmp_path, capsys, threads_restored):
     ground = res["ground_baseline_6cm"]
     assert [(r["altitude_m"], r["pitch_deg"]) for r in ground] == [(10, -45), (10, -90), (25, -45), (25, -90)]
     for r in ground:
-        assert r["metadata_max"] < 0.002  # measured 0.0011 px: XMP's two decimals
+        assert r["metadata_max"] < 0.0017  # measured 0.0011 px: XMP's two decimals
     assert ground[1]["fixed_rms"] > 2.0  # measured 3.04 px: 10 m straight down, warped for 30 m
     (scene,) = res["two_planes"]["scenes"]
-    assert scene["depth_rgb_rms"] < 0.002 and scene["best_fronto_parallel"]["rms"] > 3.0  # measured 0.0005, 6.13
+    assert scene["depth_rgb_rms"] < 0.0008 and scene["best_fronto_parallel"]["rms"] > 4.0  # measured 0.00055, 6.13
     (score,) = res["score"]["scenes"]
     assert score["right_plane"] > score["fixed_30m"] > score["half_distance"]  # measured 0.96 > 0.69 > 0.43
-    assert max(s["error_px"] for s in score["shifts"]) < 0.1  # measured 0.055 px
+    assert max(s["error_px"] for s in score["shifts"]) < 0.08  # measured 0.055 px
     assert "m2ea" not in res and "ground scenes, baseline 6 cm" in capsys.readouterr().out
 
 
