@@ -44,6 +44,14 @@ COMMANDS = {
 
 OPTIONS = {
     ("rgbt", "--version"): OTHERS + "test_version",
+    ("calibrate", "--verbose"): "tests/test_cmd_calibrate.py::test_per_view_tables_only_with_verbose",
+    ("calibrate-camera", "--verbose"): "tests/test_commands_calibrate_camera.py::"
+                                       "test_cli_calibrates_a_folder_and_skips_a_bad_image",
+    ("export", "--geometry"): "tests/test_export_geometry.py::scored",
+    ("export", "--min-score"): "tests/test_export_geometry.py::scored",
+    ("export", "--score"): "tests/test_export_geometry.py::test_depth_dir_in_export",
+    ("export", "--depth-dir"): "tests/test_export_geometry.py::test_depth_dir_in_export",
+    ("export", "--depth-scale"): "tests/test_export_geometry.py::test_depth_scale_in_export_changes_the_geometry",
     # board
     ("board", "--board"): COMMANDS["board"],
     ("board", "--out"): COMMANDS["board"],

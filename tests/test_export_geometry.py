@@ -211,3 +211,24 @@ def test_depth_dir_in_export(tmp_path):
     want = RGBTDataset.from_folders(tmp_path / "rgb", tmp_path / "thermal", cal, depth_dir=tmp_path / "depth")[0]
     assert np.array_equal(s["valid"].numpy(), want["valid"].numpy())  # occluded and depth-less pixels left out
     assert row["score"] > 0.9 and max(map(abs, row["shift_px"])) < 0.3  # measured 0.947, 0.006 px
+
+
+def test_depth_scale_in_export_changes_the_geometry(tmp_path):
+    """``--depth-scale`` says how many metres a depth count is: half the true scale puts every pixel at half its
+    distance, so the registration score falls (right scale measured 0.947)."""
+    rig = geometry_rig(rgb_size=(640, 480), thermal_size=(320, 256))
+    for d in ("rgb", "thermal", "depth"):
+        (tmp_path / d).mkdir()
+    write_two_plane_scene(two_plane_scene(rig, seed=1), tmp_path / "rgb" / "p0.jpg", tmp_path / "thermal" / "p0.png",
+                          tmp_path / "depth" / "p0.png")
+    cal = save_calibration(rig.calibration(30.0), tmp_path / "calibration.json")
+    scores = {}
+    for scale in ("0.001", "0.0005"):
+        out = tmp_path / f"out{scale}"
+        assert main(["export", "--rgb", str(tmp_path / "rgb"), "--thermal", str(tmp_path / "thermal"),
+                     "--calibration", str(cal), "--depth-dir", str(tmp_path / "depth"), "--depth-scale", scale,
+                     "--score", "--out", str(out), "--quiet"]) == 0
+        m = read_manifest(out)
+        assert m["settings"]["depth_scale"] == float(scale)
+        scores[scale] = m["samples"][0]["score"]
+    assert scores["0.001"] > 0.9 and scores["0.0005"] < scores["0.001"] - 0.05, scores
