@@ -17,7 +17,9 @@ import pytest
 from rgbt.board import Board
 from rgbt.calibration import CameraModel
 from rgbt.detect.points import find_chessboard
-from rgbt.detect.points.saddle import local_frames, refine_saddles, symmetric_fit
+from rgbt.detect.points.chessboard import _local_contrast
+from rgbt.detect.points.saddle import _apply as S_apply
+from rgbt.detect.points.saddle import local_frames, refine_saddles, saddle_check, symmetric_fit
 
 BOARD = Board(rows=6, cols=9, type="chessboard", square_size_m=0.03)
 CAM = CameraModel((640, 512), [[420.0, 0, 322.5], [0, 420.0, 253.5], [0, 0, 1]], [-0.4, 0.12, 0.0, 0.0, 0.0])
@@ -187,3 +189,73 @@ def test_symmetric_fit_ignores_a_linear_intensity_ramp():
     gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3) / 8
     p, _, sig = symmetric_fit(img, gx, gy, np.array([[31.5, 28.8]]), np.array([8.0]))
     assert np.linalg.norm(p[0] - c) < 0.05 and sig[0] < 0.05
+
+
+_SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+# moderate tilts SB finds; a 1.5 mm (or no) white margin next to the outermost rows and columns
+SB_VIEWS = [
+    dict(rx=0, ry=35, rz=5, dist=0.36, margin_m=0.0015, blur=1.0, noise=2.0),
+    dict(rx=-30, ry=-25, rz=-10, dist=0.40, margin_m=0.0015, blur=1.5, noise=3.0),
+    dict(rx=25, ry=-40, rz=15, dist=0.38, margin_m=0.0, blur=0.8, noise=2.0),
+    dict(rx=-40, ry=10, rz=25, dist=0.42, margin_m=0.003, blur=1.8, noise=3.0),
+]
+
+
+def test_saddle_step_beats_sb_on_synthetic_truth():
+    """The saddle step against ``findChessboardCornersSB(..., CALIB_CB_ACCURACY)`` on the same images, both
+    against the exact corners: started from SB's corners, every corner (the outermost rows and columns
+    next to a thin margin included) ends closer to the truth than SB put it, in the median. Measured
+    (4 views, 216 corners): rgbt median 0.020 px, max 0.10 px; SB median 0.11 px, max 0.44 px, the
+    outermost rows and columns 0.09-0.17 px per view (SB's error is of the size of the 0.1-0.3 px by which
+    the two differ on the real boards)."""
+    e_sb, e_us, outer = [], [], []
+    for k, view in enumerate(SB_VIEWS):
+        v = dict(view)
+        R, t = _pose(v.pop("rx"), v.pop("ry"), v.pop("rz"), v.pop("dist"))
+        img, uv = render(R, t, seed=k, **v)
+        ok, p = cv2.findChessboardCornersSB(img, (9, 6), flags=_SB_FLAGS)
+        if not ok:  # as rgbt does: SB again on the locally contrast-equalised copy (a dark background)
+            ok, p = cv2.findChessboardCornersSB(_local_contrast(img), (9, 6), flags=_SB_FLAGS)
+        assert ok, k
+        p = p.reshape(-1, 2).astype(np.float64)
+        j = np.linalg.norm(p[:, None] - uv[None], axis=2).argmin(1)  # SB's labels -> the truth's
+        fit = refine_saddles(img, np.stack(np.divmod(j, BOARD.cols), 1), p)
+        assert fit.keep.all(), fit.info
+        e_sb.append(np.linalg.norm(p - uv[j], axis=1))
+        e_us.append(np.linalg.norm(fit.points - uv[j], axis=1))
+        outer.append(_outer(j))
+    e_sb, e_us, outer = np.concatenate(e_sb), np.concatenate(e_us), np.concatenate(outer)
+    assert np.median(e_us) < 0.03 and e_us.max() < 0.15, (np.median(e_us), e_us.max())  # measured 0.020 / 0.10
+    assert np.median(e_us) < 0.5 * np.median(e_sb), (np.median(e_us), np.median(e_sb))  # SB measured 0.11
+    assert np.median(e_us[outer]) < 0.5 * np.median(e_sb[outer]), (np.median(e_us[outer]), np.median(e_sb[outer]))
+    assert e_us.max() < e_sb.max()
+
+
+def test_shape_check_judges_square_means_not_their_spread():
+    """Small squares (~12 px) under a strong blur (sigma 2.2 px) and a hot spot: the blurred edges reach into
+    the sampled middle of every square. The shape check judges each square's mean (with a ramp), not the
+    samples' spread around it (the spread dropped 5 % of the real MRT set's corners, its faint outermost
+    rows, as "not a saddle"): every true corner passes; the board's edge one lattice step beyond the
+    outer corners (T-junctions against a dark or a bright background, no margin) and plain edges (half
+    a step along a row) do not. Measured: 54/54 corners pass, 0/30 T-junctions (the spread-based check
+    before passed 26-30 of these 30), 0/54 edges."""
+    rc = np.stack(np.divmod(np.arange(54), BOARD.cols), 1)
+    L = np.stack([rc[:, 1], rc[:, 0]], 1).astype(np.float64)
+    R, t = _pose(8, 20, 10, 1.0)
+    for background in (0.05, 0.9):
+        img, uv = render(R, t, black=0.3, white=0.6, background=background, margin_m=0.0, blur=2.2, noise=1.0, hot=0.1)
+        fr = local_frames(rc, uv, CAM.image_size)
+        smooth = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.7)
+        ok, contrast = saddle_check(smooth, fr.H, uv, L, 1.0)
+        assert ok.all(), (background, np.flatnonzero(~ok))
+        outer = [(rc[:, 1] == 0, [-1.0, 0.0]), (rc[:, 1] == BOARD.cols - 1, [1.0, 0.0]), (rc[:, 0] == 0, [0.0, -1.0]),
+                 (rc[:, 0] == BOARD.rows - 1, [0.0, 1.0])]
+        for sel, step in outer:
+            beyond = L[sel] + step
+            tj = np.array([S_apply(fr.H[i], beyond[k : k + 1])[0] for k, i in enumerate(np.flatnonzero(sel))])
+            ok_t, _ = saddle_check(smooth, fr.H[sel], tj, beyond, 1.0)
+            assert not ok_t.any(), (background, step, ok_t.sum())
+        mid = L + [0.5, 0.0]
+        edge = np.array([S_apply(fr.H[i], mid[i : i + 1])[0] for i in range(54)])
+        ok_e, _ = saddle_check(smooth, fr.H, edge, mid, 1.0)
+        assert not ok_e.any(), (background, ok_e.sum())

@@ -38,14 +38,21 @@ __all__ = ["Frames", "SaddleFit", "local_frames", "refine_saddles", "saddle_chec
 
 _MAX_WIN = 12  # cornerSubPix half-window cap (px): beyond this, more pixels add distortion, not precision
 _WIN_FRACTION = 0.5  # window half-size / distance from the corner to the edge of its four squares
+_WIN_SQUARE = 0.3  # window half-size / the local square (larger windows average more noise away on synthetic
+# boards but fit the real thermal boards worse: MRT leave-one-out 0.115 -> 0.163 px at 0.6)
 _PRE_BLUR = 0.7  # the smoothing both fits see (as the rest of the chessboard finder)
 
-# Offsets of the symmetric fit on the unit square, half-plane only (x and -x give one residual).
-_G = np.linspace(-1.0, 1.0, 11)
-_UX, _UY = np.meshgrid(_G, _G)
-_HALF = (_UY > 0) | ((_UY == 0) & (_UX > 0))
-_OFFS = np.stack([_UX[_HALF], _UY[_HALF]], 1)  # (60, 2)
-_OFF_W = np.exp(-0.5 * (_OFFS**2).sum(1) / 0.5**2)
+# Offsets of the symmetric fit on the unit square, half-plane only (x and -x give one residual); the grid
+# is as fine as the largest window needs for about one sample per pixel (noise averages over all of them).
+_SIGMA_W = 0.5  # Gaussian weight over the window (unit square), the centre counting most
+
+
+def _offsets(n: int) -> tuple[np.ndarray, np.ndarray]:
+    g = np.linspace(-1.0, 1.0, n)
+    ux, uy = np.meshgrid(g, g)
+    half = (uy > 0) | ((uy == 0) & (ux > 0))
+    offs = np.stack([ux[half], uy[half]], 1)
+    return offs, np.exp(-0.5 * (offs**2).sum(1) / _SIGMA_W**2)
 
 
 @dataclass
@@ -132,9 +139,12 @@ def local_frames(rc: np.ndarray, pts: np.ndarray, image_size: tuple[int, int]) -
         H = None
         for rad in (2, 3, 5):
             near = (cheb[i] <= rad) & (cheb[i] > 0)
+            if near.sum() < 6:
+                continue
             H = _homography(L[near], pts[near])
-            if H is not None and near.sum() >= 6:
+            if H is not None and _sound(H, L[near], pts[near], L[i]):
                 break
+            H = None
         if H is None:
             H = H_all
         if H is None:
@@ -151,6 +161,20 @@ def local_frames(rc: np.ndarray, pts: np.ndarray, image_size: tuple[int, int]) -
     return Frames(Hs, pred, square, room, quads, extrap)
 
 
+def _sound(H: np.ndarray, L: np.ndarray, X: np.ndarray, at: np.ndarray) -> bool:
+    """A local homography fits its points (within 0.2 of a square) and is not degenerate at ``at``
+    (both lattice steps there at least a quarter of the points' own typical step): a few neighbours
+    on two lines leave the fit free in the other direction."""
+    fit = _apply(H, L)
+    steps = _apply(H, np.array([at, at + [1.0, 0.0], at + [0.0, 1.0]]))
+    if not (np.isfinite(fit).all() and np.isfinite(steps).all()):
+        return False
+    d = np.linalg.norm(X[:, None] - X[None], axis=2)
+    typical = float(np.median(np.where(d > 0, d, np.inf).min(1)))
+    step = np.linalg.norm(steps[1:] - steps[0], axis=1)
+    return bool(np.linalg.norm(fit - X, axis=1).max() < 0.2 * typical and step.min() > 0.25 * typical)
+
+
 def _room(p: np.ndarray, quad: np.ndarray, image_size: tuple[int, int]) -> float:
     """Room for a window at ``p``: inside the corner's four squares (``quad``) and the image."""
     w, h = image_size
@@ -160,8 +184,8 @@ def _room(p: np.ndarray, quad: np.ndarray, image_size: tuple[int, int]) -> float
 
 
 def _windows(room: np.ndarray, square: np.ndarray) -> np.ndarray:
-    """Window half-sizes (px, float): inside the corner's four squares, at most ~0.3 of a square, <= 12 px."""
-    return np.clip(np.minimum(_WIN_FRACTION * room, 0.3 * square), 0.0, _MAX_WIN)
+    """Window half-sizes (px, float): inside the corner's four squares, at most 0.3 of a square, <= 12 px."""
+    return np.clip(np.minimum(_WIN_FRACTION * room, _WIN_SQUARE * square), 0.0, _MAX_WIN)
 
 
 def _subpix(img: np.ndarray, pts: np.ndarray, win: np.ndarray) -> np.ndarray:
@@ -196,9 +220,10 @@ def symmetric_fit(img: np.ndarray, gx: np.ndarray, gy: np.ndarray, pts: np.ndarr
     p = pts.astype(np.float64).copy()
     n = len(p)
     s = np.maximum(win.astype(np.float64), 1.0)[:, None, None]
-    off = _OFFS[None] * s  # (N, K, 2)
-    wts = _OFF_W[None]
-    wsum = float(_OFF_W.sum())
+    offs, w_k = _offsets(int(np.clip(2 * math.ceil(float(s.max()) / 0.75) + 1, 11, 33)))
+    off = offs[None] * s  # (N, K, 2)
+    wts = w_k[None]
+    wsum = float(w_k.sum())
     sig = np.full(n, np.inf)
     res = np.full(n, np.inf)
     eye = 1e-9 * np.eye(4)[None]
@@ -239,8 +264,11 @@ def saddle_check(img: np.ndarray, H: np.ndarray, pts: np.ndarray, L: np.ndarray,
     border beyond it does not count; samples outside the image are left out) and the values are fitted
     by ``mean + s * contrast / 2 + ramp . x`` (``s`` = +-1 alternating around the corner, ``x`` the
     lattice offset): a linear ramp (uneven heating, vignetting) is allowed, anything else is not. The
-    corner passes when the contrast stands well above the pixel noise and above what the model leaves
-    unexplained (an edge, a T-junction at the board's edge, clutter).
+    corner passes when the contrast stands well above the pixel noise and the model explains each
+    square's mean (an L or a T-junction at the board's edge leaves 0.7 of the contrast unexplained, an
+    edge all of it) with a ramp that does not swamp the contrast. The variation *within* a square is not
+    judged: a blurred edge reaches into the sampled area of a small square (a thermal board with 12 px
+    squares) in all four squares alike, without making the corner any less of a saddle.
 
     Returns:
         ok (N,), contrast (N,): the fitted bright-minus-dark contrast (>= 0).
@@ -267,9 +295,12 @@ def saddle_check(img: np.ndarray, H: np.ndarray, pts: np.ndarray, L: np.ndarray,
         v = bilinear(img, uv[inside, 0], uv[inside, 1])
         coef, *_ = np.linalg.lstsq(A[inside], v, rcond=None)
         c = abs(float(coef[1]))
-        resid = float(np.sqrt(np.mean((v - A[inside] @ coef) ** 2)))
+        q = quad_of[inside]
+        r = np.bincount(q, v - A[inside] @ coef, 4) / np.bincount(q, minlength=4)  # per square
         contrast[i] = c
-        ok[i] = bool(c > 2.0 * noise and resid < 0.4 * c)  # an L or T junction leaves 0.7 c, an edge no c
+        # an L or T junction leaves 0.7 c per square; a ramp of more than 2 c across the sampled 0.7 of a
+        # square is an edge's shoulder (the board's edge next to a faint outer corner) more than a saddle
+        ok[i] = bool(c > 2.0 * noise and np.sqrt(np.mean(r**2)) < 0.3 * c and np.hypot(*coef[2:]) < 3.0 * c)
     return ok, contrast
 
 
