@@ -141,8 +141,9 @@ def test_vimslab_labels_agree_between_cameras(vimslab):
 
 def test_mrt_coded_board_calibrates():
     (row,) = _check_mrt(_need("mrt_thermal_coded_checkerboard"), False, step=3)
-    assert row.values["frames"] == 20 and row.values["corners"] >= 20 * 40
-    assert row.values["rms_px"] < 0.6 and 340 < row.values["fx"] < 410
+    # measured 1,018 corners, RMS 0.141 px (985 / 0.138 when the saddle step still dropped faint outer corners)
+    assert row.values["frames"] == 20 and row.values["corners"] >= 1000
+    assert row.values["rms_px"] < 0.21 and 340 < row.values["fx"] < 410
 
 
 def test_sean85914_pair():

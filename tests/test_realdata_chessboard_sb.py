@@ -5,18 +5,23 @@ SB runs on the very image rgbt's finder saw (the same thermal preprocessing; SB 
 locally contrast-equalised copy, as rgbt does). SB is not ground truth: where the two disagree by more
 than a pixel, a leave-one-out check decides: each camera is calibrated from one method's corners, the
 board pose of each view is fitted without the corner in question, and the corner is compared with where
-that pose puts it. Measured (2 cores; issue 9):
+that pose puts it. Measured (2 cores; issue 9; ``scripts/compare_chessboard_sb.py`` prints the whole table):
 
-| set | SB finds | vs SB median / max px, before -> after | calibration RMS px, SB / rgbt |
+| set | SB finds | vs SB median / max px, before the saddle step -> now | calibration RMS px, SB / rgbt |
 | --- | --- | --- | --- |
-| VimsLab thermal 5003, 5270 | 8/8, 8/8 | 0.48 / 4.60 -> 0.31 / 3.39 | 0.51 / 0.19, 0.51 / 0.19 |
-| VimsLab RGB 640, 1280 | 7/8, 8/8 | 0.28 / 0.88 -> 0.13 / 0.60, 0.26 / 0.74 | 0.14 / 0.12, 0.27 / 0.25 |
-| sean85914 thermal, RGB (partial) | 1, 1 | 0.27 / 1.11 -> 0.12 / 0.39; 0.22 / 1.03 -> 0.14 / 0.90 | - |
+| VimsLab thermal 5003, 5270 | 8/8, 8/8 | 0.48 / 4.60 -> 0.32 / 3.48, 0.31 / 3.41 | 0.51 / 0.18, 0.51 / 0.19 |
+| VimsLab RGB 640, 1280 | 7/8, 8/8 | 0.28 / 0.88 -> 0.12 / 0.60, 0.25 / 0.70 | 0.14 / 0.12, 0.27 / 0.23 |
+| sean85914 thermal, RGB (partial) | 1, 1 | 0.27 / 1.11 -> 0.11 / 0.38; 0.22 / 1.03 -> 0.14 / 0.88 | - |
 
 On the heated thermal boards SB's corners are the ones off (mostly the outermost): where rgbt and SB
-differ by more than 1 px (51 corners) the leave-one-out pose puts the corner 0.13-0.18 px (median) from
-rgbt's and 1.1-1.3 px from SB's. The MRT coded board
-(a marker covers 4 x 4 squares) is never found by SB (0/60), so it has no SB comparison.
+differ by more than 1 px (24 + 27 corners) the leave-one-out pose puts the corner 0.13-0.17 px (median)
+from rgbt's and 1.1-1.3 px from SB's. On the VimsLab RGB 1280 set the two differ mostly by one
+translation per view (0.04-0.35 px; its colour channels are 1-2 px apart, B against R, differently in
+each view, and the local centre of such a corner depends on the window): with each view's mean offset
+removed they differ by 0.15 px (median), and a translation of a whole view changes its pose, not the
+intrinsics. On synthetic boards with exact corners (tests/test_detect_points_saddle.py) the saddle step
+is 0.02 px from the truth where SB is 0.11 px. The MRT coded board (a marker covers 4 x 4 squares) is
+never found by SB (0/60), so it has no SB comparison.
 """
 
 from __future__ import annotations
@@ -119,8 +124,18 @@ def test_vimslab_rgb_corners_agree_with_sb(vimslab):
     diff = np.concatenate([vimslab[c]["diff"] for c in ("rgb_13020556_resized640", "rgb_13232653")])
     n_views = sum(len(vimslab[c]["views"]) for c in ("rgb_13020556_resized640", "rgb_13232653"))
     assert n_views >= 15  # every view where SB finds the board is found by rgbt too
-    # measured 0.20 / 0.74 px (before this step: 0.28 / 0.88); SB itself fits a calibration worse
+    # measured 0.20 / 0.70 px (before this step: 0.28 / 0.88); SB itself fits a calibration worse
     assert np.median(diff) < 0.25 and diff.max() < 1.0, (np.median(diff), diff.max())
+
+
+def test_vimslab_rgb_1280_differs_from_sb_by_a_shift_per_view(vimslab):
+    """Most of the 0.25 px between rgbt and SB on the 1280 x 960 camera is one offset per view."""
+    views = vimslab["rgb_13232653"]["views"]
+    d = [v["ours"] - v["sb"][v["sb_index"]] for v in views]
+    raw = np.concatenate([np.linalg.norm(x, axis=1) for x in d])
+    rest = np.concatenate([np.linalg.norm(x - x.mean(0), axis=1) for x in d])
+    # measured 0.254 raw, 0.146 with each view's mean offset removed
+    assert np.median(rest) < 0.2 and np.median(rest) < 0.7 * np.median(raw), (np.median(rest), np.median(raw))
 
 
 def test_vimslab_thermal_corners_agree_with_sb_or_beat_it(vimslab):
@@ -131,9 +146,9 @@ def test_vimslab_thermal_corners_agree_with_sb_or_beat_it(vimslab):
         r = vimslab[cam]
         assert len(r["views"]) == 8
         assert all(len(v["ours"]) >= 48 for v in r["views"])  # measured: all 54 kept
-        assert np.median(r["diff"]) < 0.4  # measured 0.31 / 0.32 (before 0.48)
+        assert np.median(r["diff"]) < 0.4  # measured 0.32 / 0.31 (before 0.48)
         loo = _leave_one_out(r["views"], board)
-        assert loo["rms_ours"] < 0.6 * loo["rms_sb"], loo  # measured 0.185 vs 0.508, 0.194 vs 0.511
+        assert loo["rms_ours"] < 0.6 * loo["rms_sb"], loo  # measured 0.183 vs 0.508, 0.194 vs 0.511
         if len(loo["loo_ours"]):
             assert np.median(loo["loo_ours"]) < 0.5 < np.median(loo["loo_sb"]), loo
 
@@ -151,5 +166,5 @@ def test_sean85914_partial_boards_agree_with_sb():
     for name, cam in (("thermal0000.jpg", "thermal"), ("rgb0000.jpg", "rgb")):
         r = _compare([root / name], board, cam)
         assert len(r["views"]) == 1 and len(r["diff"]) >= 18
-        # measured 0.13 / 0.39 px (thermal), 0.14 / 0.90 px (RGB); before 0.27 / 1.11 and 0.22 / 1.03
+        # measured 0.11 / 0.38 px (thermal), 0.14 / 0.88 px (RGB); before 0.27 / 1.11 and 0.22 / 1.03
         assert np.median(r["diff"]) < 0.2 and r["diff"].max() < 1.0, (name, np.median(r["diff"]), r["diff"].max())
