@@ -205,8 +205,8 @@ def test_saddle_step_beats_sb_on_synthetic_truth():
     """The saddle step against ``findChessboardCornersSB(..., CALIB_CB_ACCURACY)`` on the same images, both
     against the exact corners: started from SB's corners, every corner (the outermost rows and columns
     next to a thin margin included) ends closer to the truth than SB put it, in the median. Measured
-    (4 views, 216 corners): rgbt median 0.020 px, max 0.10 px; SB median 0.11 px, max 0.44 px, the
-    outermost rows and columns 0.09-0.17 px per view (SB's error is of the size of the 0.1-0.3 px by which
+    (4 views, 216 corners): rgbt median 0.017 px, max 0.09 px (outermost rows and columns 0.018); SB
+    median 0.12 px, max 0.44 px (outermost 0.12) (SB's error is of the size of the 0.1-0.3 px by which
     the two differ on the real boards)."""
     e_sb, e_us, outer = [], [], []
     for k, view in enumerate(SB_VIEWS):
@@ -225,8 +225,8 @@ def test_saddle_step_beats_sb_on_synthetic_truth():
         e_us.append(np.linalg.norm(fit.points - uv[j], axis=1))
         outer.append(_outer(j))
     e_sb, e_us, outer = np.concatenate(e_sb), np.concatenate(e_us), np.concatenate(outer)
-    assert np.median(e_us) < 0.03 and e_us.max() < 0.15, (np.median(e_us), e_us.max())  # measured 0.020 / 0.10
-    assert np.median(e_us) < 0.5 * np.median(e_sb), (np.median(e_us), np.median(e_sb))  # SB measured 0.11
+    assert np.median(e_us) < 0.026 and e_us.max() < 0.14, (np.median(e_us), e_us.max())  # measured 0.017 / 0.091
+    assert np.median(e_us) < 0.5 * np.median(e_sb), (np.median(e_us), np.median(e_sb))  # SB measured 0.12
     assert np.median(e_us[outer]) < 0.5 * np.median(e_sb[outer]), (np.median(e_us[outer]), np.median(e_sb[outer]))
     assert e_us.max() < e_sb.max()
 
