@@ -826,3 +826,23 @@ def truth_errors(rig: SyntheticRig, scene, warp, **geometry) -> tuple[np.ndarray
 
 def rms_of(err: np.ndarray) -> float:
     return float(np.sqrt((np.linalg.norm(err, axis=1) ** 2).mean()))
+
+
+# --- tolerances and independent derivations (issue 13: tests that catch regressions) -------------------------
+def rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    """Angle (degrees) of the rotation between two rotation matrices, exact for small angles: ``sin θ`` is
+    ``|D - Dᵀ|_F / (2√2)`` for ``D = Ra Rbᵀ`` (``rot_err_deg`` through cv2.Rodrigues reads 0 below 1e-5 rad)."""
+    D = np.asarray(Ra, np.float64) @ np.asarray(Rb, np.float64).T
+    return math.degrees(math.asin(min(1.0, float(np.linalg.norm(D - D.T)) / (2 * math.sqrt(2)))))
+
+
+def cv2_project(cam: CameraModel, X_cam: np.ndarray) -> np.ndarray:
+    """Camera-frame points (N, 3) -> distorted pixels (N, 2) through OpenCV's own projection (``cv2.projectPoints``
+    or ``cv2.fisheye.projectPoints``), not rgbt's: an independent truth for the synthetic generator."""
+    X = np.asarray(X_cam, np.float64).reshape(-1, 1, 3)
+    zero = np.zeros(3)
+    if cam.model == "fisheye":
+        uv, _ = cv2.fisheye.projectPoints(X, zero, zero, cam.K, cam.dist_coeffs)
+    else:
+        uv, _ = cv2.projectPoints(X, zero, zero, cam.K, cam.dist_coeffs)
+    return uv.reshape(-1, 2)

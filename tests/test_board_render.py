@@ -25,9 +25,13 @@ def test_render_places_tags_where_points_say(board):
     det.setDetectorParameters(params)
     corners, ids, _ = det.detectMarkers(img)
     assert sorted(ids.ravel().tolist()) == board.tag_ids.tolist()
-    i = ids.ravel().tolist().index(8)
-    expected = (board.tag_points([8])[0, :4, :2] + margin) * ppm - 0.5
-    np.testing.assert_allclose(corners[i][0], expected, atol=0.6)
+    found = dict(zip(ids.ravel().tolist(), corners, strict=True))
+    err = np.stack([found[int(k)][0] - ((board.tag_points([int(k)])[0, :4, :2] + margin) * ppm - 0.5)
+                    for k in board.tag_ids])
+    # Every corner within 0.09 px (measured 0.058: cornerSubPix on the 4x-supersampled edges) and no offset of
+    # the whole board (measured 1.5e-6 px): a +0.5 px pixel-convention error fails both.
+    assert np.abs(err).max() < 0.09
+    assert np.abs(err.reshape(-1, 2).mean(axis=0)).max() < 0.01
 
 
 @pytest.mark.parametrize("board", [CHESS, CODED, CIRCLES, CHARUCO], ids=lambda b: b.type)

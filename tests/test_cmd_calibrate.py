@@ -6,7 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from helpers import mini_flight, rot_err_deg
+from helpers import mini_flight, rotation_angle_deg
 
 from rgbt.board import load_board
 from rgbt.cli import build_parser, main
@@ -32,24 +32,35 @@ def far_scene_errors(flight_dir, cal, truth):
     return {k: error_stats(np.concatenate(v)) for k, v in out.items()}
 
 
+# Bounds at ~1.5x the values measured on each flight's fixed seed, end to end (rendered images, detection,
+# intrinsics and rig estimated): rotation deg, translation mm, far facades detected in RGB vs true thermal pixels,
+# held-out boards through their own plane, the calibration's own check scenes (all RMS thermal px).
+E2E_BOUNDS = {
+    # measured 0.0172 deg, 0.657 mm, 0.210 px, 0.0567 px, 0.210 px
+    "flight_a": {"rot_deg": 0.026, "t_mm": 1.0, "far_px": 0.315, "board_plane_px": 0.085, "checks_px": 0.315},
+    # measured 0.0020 deg, 0.315 mm, 0.249 px, 0.0736 px, 0.251 px
+    "flight_b": {"rot_deg": 0.0031, "t_mm": 0.47, "far_px": 0.37, "board_plane_px": 0.11, "checks_px": 0.375},
+}
+
+
 @pytest.mark.parametrize("flight", ["flight_a", "flight_b"])
 def test_end_to_end_synthetic_rig(flight, request):
     flight_dir, cal, truth = request.getfixturevalue(flight)
     rig = truth["rig"]
-    # Extrinsics within 0.3 degrees and 3 mm of the truth.
-    assert rot_err_deg(cal.extrinsics.R, rig.extrinsics.R) < 0.3
-    assert np.linalg.norm(cal.extrinsics.t_m - rig.extrinsics.t_m) < 3e-3
-    # Far scenes (20-40 m) through the default homography for 30 m: within 0.5 px RMS, end to end.
+    bound = E2E_BOUNDS[flight]
+    assert rotation_angle_deg(cal.extrinsics.R, rig.extrinsics.R) < bound["rot_deg"]
+    assert np.linalg.norm(cal.extrinsics.t_m - rig.extrinsics.t_m) < bound["t_mm"] * 1e-3
+    # Far scenes (20-40 m) through the default homography for 30 m, end to end.
     far = far_scene_errors(flight_dir, cal, truth)
-    assert far["homography"]["rms"] < 0.5, far
+    assert far["homography"]["rms"] < bound["far_px"], far
     # The paper's method on the same scenes: several pixels off.
     assert far["homography_paper"]["rms"] > 3.0, far
     # What the file records: held-out evaluation for every homography, the checks, the evidence.
     e = cal.errors
     assert e["evaluated_on"] == "held-out pairs" and e["holdout"]["heldout_pairs"]
     assert not set(e["holdout"]["heldout_pairs"]) & set(e["extrinsics"]["inlier_pairs"])
-    assert e["registration"]["board_plane"]["overall"]["rms"] < 0.6
-    assert e["checks"]["homography"]["overall"]["rms"] < 0.6
+    assert e["registration"]["board_plane"]["overall"]["rms"] < bound["board_plane_px"]
+    assert e["checks"]["homography"]["overall"]["rms"] < bound["checks_px"]
     assert e["checks"]["homography_paper"]["overall"]["rms"] > 3.0
     for cam in ("rgb", "thermal"):
         assert e[cam]["per_view"] and 0 < e[cam]["coverage"]["fraction"] <= 1

@@ -157,7 +157,13 @@ def test_warp_accepts_reduced_decode(small_rig):
     half = cv2.resize(view.rgb, (400, 300), interpolation=cv2.INTER_AREA)
     red = warp_rgb_to_thermal(cal, half).astype(float)
     m = (full.sum(axis=2) > 0) & (red.sum(axis=2) > 0)
-    assert np.abs(full - red)[m].mean() < 12
+    assert np.abs(full - red)[m].mean() < 4.4  # measured 2.91 grey levels (the half-size decode is blurrier)
+    # The two pictures are not shifted: least-squares shift of the difference along the image gradient (thermal
+    # px). Measured (0.0013, -0.0008); dropping the half-pixel terms of the reduced map gives (0.30, 0.31).
+    g = full.mean(axis=2)
+    gx, gy = cv2.Sobel(g, cv2.CV_64F, 1, 0, ksize=3) / 8, cv2.Sobel(g, cv2.CV_64F, 0, 1, ksize=3) / 8
+    shift = np.linalg.lstsq(np.c_[gx[m], gy[m]], (red - full).mean(axis=2)[m], rcond=None)[0]
+    assert np.abs(shift).max() < 0.01, shift
 
 
 def test_plane_homography_is_the_calibration_one(small_rig):

@@ -6,34 +6,41 @@ import json
 
 import numpy as np
 import pytest
-from helpers import board_pairs, facade_pairs, rot_err_deg
+from helpers import board_pairs, facade_pairs, rotation_angle_deg
 
-from rgbt.calibration import homography_from_extrinsics, load_calibration, save_calibration
+from rgbt.calibration import load_calibration, save_calibration
 from rgbt.rig.calibrate import calibrate_rig
 from rgbt.rig.summary import format_summary
 from rgbt.synthetic import make_rig
 
+# Bounds at ~1.5x the values measured on each rig's fixed seeds (measured: rotation deg, translation mm, far
+# check scenes RMS px, held-out boards through their own plane RMS px). The noise is 0.15 px RGB, 0.1 px thermal.
+BOUNDS = {
+    "rig0": {"rot_deg": 0.0013, "t_mm": 0.031, "far_px": 0.255, "board_plane_px": 0.24},  # 0.00084 0.0206 0.170 0.160
+    "rig7": {"rot_deg": 0.0031, "t_mm": 0.12, "far_px": 0.20, "board_plane_px": 0.22},  # 0.00203 0.0816 0.134 0.149
+}
 
-def _check_rig_result(rig, pairs, facades, max_paper_far=None):
+
+def _check_rig_result(rig, pairs, facades, bounds):
     res = calibrate_rig(pairs, rig.rgb, rig.thermal, rig.board, distance_m=30.0, holdout=0.25, checks=facades)
     cal = res.calibration
     assert set(res.fit_pairs).isdisjoint(res.heldout_pairs) and len(res.heldout_pairs) == round(0.25 * len(pairs))
-    assert rot_err_deg(cal.extrinsics.R, rig.R) < 0.03
-    assert np.linalg.norm(cal.extrinsics.t_m - rig.t) < 1e-3
+    assert rotation_angle_deg(cal.extrinsics.R, rig.R) < bounds["rot_deg"]
+    assert np.linalg.norm(cal.extrinsics.t_m - rig.t) < bounds["t_mm"] * 1e-3
     far = cal.errors["checks"]["homography"]["overall"]
     paper_far = cal.errors["checks"]["homography_paper"]["overall"]
-    assert far["rms"] < 0.5
-    assert paper_far["rms"] > 3.0  # the paper's H_G has no translation of its own: several px off
+    assert far["rms"] < bounds["far_px"]
+    assert paper_far["rms"] > 3.0  # the paper's H_G has no translation of its own: several px off (14.9, 6.3)
     reg = cal.errors["registration"]
-    assert reg["board_plane"]["overall"]["rms"] < 0.5  # held-out boards through R, t and their own plane
-    # At 30 m the near boards are off by their parallax, f * |t| (1/d_board - 1/30) ~ several px.
+    assert reg["board_plane"]["overall"]["rms"] < bounds["board_plane_px"]  # held-out boards, R, t, own plane
+    # At 30 m the near boards are off by their parallax, f * |t| (1/d_board - 1/30) ~ several px (8.5, 7.0).
     assert reg["homography"]["overall"]["rms"] > 2.0
     return res
 
 
 def test_calibrate_rig_exact_projections(rig, exact0, tmp_path):
     pairs, facades = exact0
-    res = _check_rig_result(rig, pairs, facades)
+    res = _check_rig_result(rig, pairs, facades, BOUNDS["rig0"])
     cal = res.calibration
     e = cal.errors
     assert e["evaluated_on"] == "held-out pairs"
@@ -47,11 +54,17 @@ def test_calibrate_rig_exact_projections(rig, exact0, tmp_path):
     back = load_calibration(path)
     np.testing.assert_allclose(back.homography.H, cal.homography.H)
     np.testing.assert_allclose(back.homography_paper.H, cal.homography_paper.H)
-    np.testing.assert_allclose(back.homography_for(20.0), homography_from_extrinsics(
-        cal.rgb.K, cal.thermal.K, cal.extrinsics.R, cal.extrinsics.t_m, 20.0))
+    # H(20 m) of the file, derived here by hand: K_t (R + t nᵀ / d) K_rgb⁻¹ for the fronto-parallel plane z = d.
+    R, t = back.extrinsics.R, back.extrinsics.t_m
+    by_hand = back.thermal.K @ (R + np.outer(t, [0.0, 0.0, 1.0]) / 20.0) @ np.linalg.inv(back.rgb.K)
+    H20 = back.homography_for(20.0)
+    np.testing.assert_allclose(H20 / H20[2, 2], by_hand / by_hand[2, 2], rtol=1e-9, atol=1e-12)
     assert back.errors["checks"]["homography"]["overall"]["rms"] == pytest.approx(
         e["checks"]["homography"]["overall"]["rms"])
-    json.loads(path.read_text())
+    raw = json.loads(path.read_text())
+    np.testing.assert_allclose(raw["extrinsics"]["R"], cal.extrinsics.R, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.ravel(raw["extrinsics"]["t_m"]), cal.extrinsics.t_m, rtol=0, atol=1e-12)
+    assert raw["homography"]["distance_m"] == 30.0
     table = format_summary(back)
     assert "homography (extrinsics, d = 30 m)" in table and "homography_paper (paper eq. 18)" in table
     assert "check scene" in table
@@ -59,4 +72,4 @@ def test_calibrate_rig_exact_projections(rig, exact0, tmp_path):
 
 def test_calibrate_rig_second_rig():
     rig = make_rig(seed=7, baseline_m=0.03, rgb_size=(2000, 1500), thermal_size=(384, 288))
-    _check_rig_result(rig, board_pairs(rig, 16, seed=8), facade_pairs(rig, 4, seed=9))
+    _check_rig_result(rig, board_pairs(rig, 16, seed=8), facade_pairs(rig, 4, seed=9), BOUNDS["rig7"])

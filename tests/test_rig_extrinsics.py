@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from helpers import board_pairs, project_view, rot_err_deg
+from helpers import board_pairs, project_view, rotation_angle_deg
 
 from rgbt.calibration import CameraModel
 from rgbt.rig.extrinsics import solve_extrinsics
@@ -14,13 +14,15 @@ from rgbt.synthetic import SyntheticRig, make_rig
 def test_extrinsics_exact_projections(rig, exact0):
     pairs, _ = exact0
     res = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board)
-    assert rot_err_deg(res.R, rig.R) < 0.02
-    assert np.linalg.norm(res.t - rig.t) < 0.5e-3
+    # Bounds at ~1.5x the values measured on these fixed seeds (a planted 0.015 deg or 0.8 mm bias fails).
+    assert rotation_angle_deg(res.R, rig.R) < 0.0007  # measured 0.00045 deg
+    assert np.linalg.norm(res.t - rig.t) < 0.010e-3  # measured 0.0069 mm
     assert not res.rejected and res.method in ("stereo", "joint")
-    for m in ("stereo", "joint"):
+    # measured: stereo 0.00041 deg / 0.0092 mm, joint 0.00045 deg / 0.0069 mm
+    for m, rot, t_mm in (("stereo", 0.0006, 0.014), ("joint", 0.0007, 0.010)):
         c = res.candidates[m]
-        assert c["available"] and c["check_rms_px"] < 0.3
-        assert rot_err_deg(c["R"], rig.R) < 0.02 and np.linalg.norm(c["t_m"] - rig.t) < 0.5e-3
+        assert c["available"] and c["check_rms_px"] < 0.21  # measured 0.1405 (0.1 px thermal noise)
+        assert rotation_angle_deg(c["R"], rig.R) < rot and np.linalg.norm(c["t_m"] - rig.t) < t_mm * 1e-3
 
 
 def test_extrinsics_rejects_outlier_pairs(rig):
@@ -33,8 +35,9 @@ def test_extrinsics_rejects_outlier_pairs(rig):
                                 thermal_t=rig.t + [0.03, 0.0, 0.0])
     res = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board)
     assert sorted(res.rejected) == ["view_002", "view_009"]
-    assert all(v > 5 for v in res.rejected.values())
-    assert rot_err_deg(res.R, rig.R) < 0.03 and np.linalg.norm(res.t - rig.t) < 1e-3
+    assert all(v > 5 for v in res.rejected.values())  # measured 22.8 and 23.2 px
+    assert rotation_angle_deg(res.R, rig.R) < 0.0015  # measured 0.0010 deg
+    assert np.linalg.norm(res.t - rig.t) < 0.028e-3  # measured 0.018 mm
 
 
 def test_extrinsics_mixed_lens_models():
@@ -47,4 +50,5 @@ def test_extrinsics_mixed_lens_models():
     pairs = board_pairs(rig, 12, seed=7)
     res = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board)
     assert res.method == "joint" and not res.candidates["stereo"]["available"]
-    assert rot_err_deg(res.R, rig.R) < 0.03 and np.linalg.norm(res.t - rig.t) < 1e-3
+    assert rotation_angle_deg(res.R, rig.R) < 0.0016  # measured 0.00104 deg
+    assert np.linalg.norm(res.t - rig.t) < 0.05e-3  # measured 0.033 mm
