@@ -836,13 +836,27 @@ def rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return math.degrees(math.asin(min(1.0, float(np.linalg.norm(D - D.T)) / (2 * math.sqrt(2)))))
 
 
-def cv2_project(cam: CameraModel, X_cam: np.ndarray) -> np.ndarray:
-    """Camera-frame points (N, 3) -> distorted pixels (N, 2) through OpenCV's own projection (``cv2.projectPoints``
-    or ``cv2.fisheye.projectPoints``), not rgbt's: an independent truth for the synthetic generator."""
-    X = np.asarray(X_cam, np.float64).reshape(-1, 1, 3)
-    zero = np.zeros(3)
+def project_by_hand(cam: CameraModel, X_cam: np.ndarray) -> np.ndarray:
+    """Camera-frame points (N, 3) -> distorted pixels (N, 2) by the lens equations written out here (OpenCV's
+    Brown-Conrady radtan/rational model, or Kannala-Brandt for ``fisheye``), not through ``CameraModel.project`` /
+    ``cv2.projectPoints``: an independent truth for the synthetic generator."""
+    X = np.asarray(X_cam, np.float64).reshape(-1, 3)
+    x, y = X[:, 0] / X[:, 2], X[:, 1] / X[:, 2]
+    d = np.zeros(8)
+    d[: min(8, len(cam.dist_coeffs))] = np.asarray(cam.dist_coeffs, np.float64)[:8]
     if cam.model == "fisheye":
-        uv, _ = cv2.fisheye.projectPoints(X, zero, zero, cam.K, cam.dist_coeffs)
+        r = np.hypot(x, y)
+        th = np.arctan(r)
+        th_d = th * (1 + d[0] * th**2 + d[1] * th**4 + d[2] * th**6 + d[3] * th**8)
+        s = np.where(r > 0, th_d / np.where(r > 0, r, 1.0), 1.0)
+        xd, yd = x * s, y * s
     else:
-        uv, _ = cv2.projectPoints(X, zero, zero, cam.K, cam.dist_coeffs)
-    return uv.reshape(-1, 2)
+        if len(cam.dist_coeffs) > 8:
+            raise NotImplementedError("thin-prism / tilt terms are not written out here")
+        k1, k2, p1, p2, k3, k4, k5, k6 = d
+        r2 = x * x + y * y
+        radial = (1 + k1 * r2 + k2 * r2**2 + k3 * r2**3) / (1 + k4 * r2 + k5 * r2**2 + k6 * r2**3)
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    K = cam.K
+    return np.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=1)

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from helpers import project_by_hand
 
 from rgbt.calibration import homography_from_extrinsics
 from rgbt.errors import DatasetError
@@ -17,9 +18,11 @@ def test_true_points_are_projections_of_the_board(rig):
     view = rig.render_board_view(pose, 0)
     assert len(view.ids) >= 10
     X = rig.board.tag_points(view.ids).reshape(-1, 3) @ pose[0].T + pose[1]
-    np.testing.assert_allclose(rig.rgb.project(X).reshape(-1, 5, 2), view.rgb_points, atol=1e-9)
+    # The truth from the lens equations written out by hand (the generator projects through cv2.projectPoints).
+    assert rig.rgb.model == rig.thermal.model == "pinhole-radtan" and rig.thermal.dist_coeffs[0] < -0.2
+    np.testing.assert_allclose(project_by_hand(rig.rgb, X).reshape(-1, 5, 2), view.rgb_points, atol=1e-7)
     Xt = X @ rig.R.T + rig.t
-    np.testing.assert_allclose(rig.thermal.project(Xt).reshape(-1, 5, 2), view.thermal_points, atol=1e-9)
+    np.testing.assert_allclose(project_by_hand(rig.thermal, Xt).reshape(-1, 5, 2), view.thermal_points, atol=1e-7)
     w, h = rig.thermal.image_size
     assert view.thermal_points[..., 0].min() >= 0 and view.thermal_points[..., 0].max() <= w - 1
     assert view.thermal_points[..., 1].min() >= 0 and view.thermal_points[..., 1].max() <= h - 1
@@ -49,6 +52,9 @@ def test_facade_homography_is_exact(rig):
     view = rig.render_facade_view(30.0, 0)
     assert len(view.ids) >= 20
     H = homography_from_extrinsics(rig.rgb.K, rig.thermal.K, rig.R, rig.t, 30.0)
+    # ... and H(d) is the plane-induced homography derived by hand, K_t (R + t nᵀ / d) K_rgb⁻¹ with n = z.
+    by_hand = rig.thermal.K @ (rig.R + np.outer(rig.t, [0.0, 0.0, 1.0]) / 30.0) @ np.linalg.inv(rig.rgb.K)
+    np.testing.assert_allclose(H / H[2, 2], by_hand / by_hand[2, 2], rtol=1e-12, atol=1e-12)
     u_r = rig.rgb.undistort_points(view.rgb_points.reshape(-1, 2))
     u_t = rig.thermal.undistort_points(view.thermal_points.reshape(-1, 2))
     p = np.c_[u_r, np.ones(len(u_r))] @ H.T
@@ -68,7 +74,7 @@ def test_poses_reach_every_region_of_the_thermal_frame(rig):
     for R_b, t_b in poses:
         R_t, t_t = rig.to_camera("thermal", R_b, t_b)
         c = np.array([*np.asarray(rig.board.size_m) / 2, 0.0])
-        uv = rig.thermal.project((R_t @ c + t_t)[None])[0]
+        uv = project_by_hand(rig.thermal, (R_t @ c + t_t)[None])[0]
         hits[min(int(uv[1] / h * 3), 2), min(int(uv[0] / w * 3), 2)] = True
         assert 1.2 <= (R_b @ c + t_b)[2] <= 2.6 + 1e-9
     assert hits.all()
