@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from rgbt.calibration import RigCalibration, homography_from_extrinsics, load_calibration, save_calibration
+from rgbt.calibration import RigCalibration, load_calibration, save_calibration
 from rgbt.cli import main
 from rgbt.errors import CalibrationError
 from rgbt.report import (
@@ -170,8 +170,15 @@ def test_plane_homography_is_the_calibration_one(small_rig):
     cal = small_rig.calibration(distance_m=25.0)
     n = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0])
     H = plane_homography(cal, n, 3.0)
-    np.testing.assert_array_equal(H, homography_from_extrinsics(cal.rgb.K, cal.thermal.K, cal.extrinsics.R,
-                                                                cal.extrinsics.t_m, 3.0, normal=n))
+    # Independently: points of the plane n·X = 3 m seen by both pinhole cameras, and cv2.findHomography on them.
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.8, 0.8, (40, 2))
+    X = np.c_[xy, (3.0 - xy @ n[:2]) / n[2]]
+    R, t = cal.extrinsics.R, cal.extrinsics.t_m
+    u_r = X @ cal.rgb.K.T
+    u_t = (X @ R.T + t) @ cal.thermal.K.T
+    H_pts, _ = cv2.findHomography(u_r[:, :2] / u_r[:, 2:], u_t[:, :2] / u_t[:, 2:], 0)
+    np.testing.assert_allclose(H / H[2, 2], H_pts / H_pts[2, 2], rtol=1e-6, atol=1e-9)
     bare = RigCalibration(rgb=cal.rgb, thermal=cal.thermal, homography=cal.homography)
     with pytest.raises(CalibrationError, match="needs the calibration's extrinsics"):
         plane_homography(bare, n, 3.0)

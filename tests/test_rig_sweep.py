@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from rgbt.board import load_board
@@ -17,7 +19,7 @@ def test_paper_sweep_scales():
 
 
 def test_resize_sweep(flight_a):
-    flight_dir, cal, _ = flight_a
+    flight_dir, cal, truth = flight_a
     board = load_board(flight_dir / "board.yaml")
     pairs = pair_images(flight_dir / "board/rgb", flight_dir / "board/thermal").pairs[:4]
     th = {}
@@ -33,8 +35,20 @@ def test_resize_sweep(flight_a):
     assert rows[-1]["points"] <= rows[0]["points"]  # 10 % of 1600 px leaves few tags readable
     text = format_sweep(rows)
     assert "0.90" in text and "0.10" in text
-    # pair_points on the same detections matches what the sweep found at (almost) full size.
-    pp = pair_points(detect_file(pairs[0].rgb, board, camera="rgb"), detect_file(pairs[0].thermal, board,
-                                                                                 camera="thermal"),
-                     cal.rgb, cal.thermal)
-    assert len(pp) > 0
+    # pair_points on the full-size detections of the three fitted pairs: every common point is one of the
+    # generator's true points of that pair, in both cameras; the sweep at 0.9 found about as many.
+    true_views = {Path(r["rgb"]).stem: r for r in truth["images"] if r["kind"] == "board"}
+    n_full, errs = 0, []
+    for pr in pairs[:3]:
+        pp = pair_points(detect_file(pr.rgb, board, camera="rgb"), detect_file(pr.thermal, board, camera="thermal"),
+                         cal.rgb, cal.thermal)
+        rec = true_views[pr.name]
+        for cam, px in (("rgb", pp.rgb_px), ("thermal", pp.thermal_px)):
+            keys = (5 * np.asarray(rec[f"{cam}_ids"])[:, None] + np.arange(5)).ravel()
+            common, i, j = np.intersect1d(pp.keys, keys, return_indices=True)
+            assert len(common) == len(pp)
+            errs.append(np.linalg.norm(px[i] - np.asarray(rec[f"{cam}_all"]).reshape(-1, 2)[j], axis=1))
+        n_full += len(pp)
+    rgb_err, th_err = np.concatenate(errs[0::2]), np.concatenate(errs[1::2])
+    assert rgb_err.max() < 0.22 and th_err.max() < 0.16  # measured 0.148 and 0.105 px (RMS 0.070 / 0.033)
+    assert abs(rows[0]["points"] - n_full) <= 0.02 * n_full  # measured 515 at 0.9 and 515 at full size
