@@ -143,9 +143,20 @@ def test_overlay_warp_conventions(small_rig):
     rgb_und = cal.rgb.undistort_points(view.rgb_points.reshape(-1, 2))
     q = cv2.perspectiveTransform(rgb_und.reshape(-1, 1, 2), cal.homography.H).reshape(-1, 2)
     assert np.abs(q - th_true).max() < 1e-6
-    # Both overlays are thermal-sized RGB images.
-    for img in (overlay_checkerboard(warped, th_u), overlay_edges(warped, th_u)):
+    # Both overlays are thermal-sized RGB images; the checkerboard's even tiles are the warped RGB itself, its odd
+    # tiles the thermal image through the inferno colour map; the edge overlay is the thermal image at half grey
+    # with the two cameras' edges painted in.
+    board_img, edges = overlay_checkerboard(warped, th_u), overlay_edges(warped, th_u)
+    for img in (board_img, edges):
         assert img.shape == (*th_u.shape, 3) and img.dtype == np.uint8
+    yy, xx = np.mgrid[0 : th_u.shape[0], 0 : th_u.shape[1]]
+    even = (yy // 32 + xx // 32) % 2 == 0
+    assert np.array_equal(board_img[even], warped[even])
+    inferno = cv2.cvtColor(cv2.applyColorMap(th_u, cv2.COLORMAP_INFERNO), cv2.COLOR_BGR2RGB)
+    assert np.array_equal(board_img[~even], inferno[~even])
+    plain = (edges == edges[..., :1]).all(axis=2) & (edges[..., 0] < 128)  # grey pixels: no edge painted there
+    assert plain.mean() > 0.5 and np.array_equal(edges[plain][:, 0], (th_u // 2)[plain])
+    assert (edges == (0, 255, 0)).all(axis=2).any() and (edges == (255, 0, 255)).all(axis=2).any()
 
 
 def test_warp_accepts_reduced_decode(small_rig):
