@@ -227,6 +227,13 @@ def test_float64_geometry():
     s = _pattern_sample(dtype=torch.float64)
     out = RGBTAugment([K.RandomAffine(degrees=20, p=1.0)], seed=0)(s)
     assert out["image"].dtype == torch.float64 and out["mask"].dtype == torch.int64
+    # The same draw as in float32 (the seed decides it, not the dtype): same matrix, same pixels to float32 rounding.
+    ref = RGBTAugment([K.RandomAffine(degrees=20, p=1.0)], seed=0)(_pattern_sample())
+    torch.testing.assert_close(out["meta"]["augment_matrix"].float(), ref["meta"]["augment_matrix"].float(),
+                               rtol=0, atol=1e-5)
+    assert not torch.allclose(out["meta"]["augment_matrix"].float(), torch.eye(3), atol=1e-3)
+    torch.testing.assert_close(out["image"].float(), ref["image"], rtol=0, atol=1e-5)
+    assert torch.equal(out["mask"], ref["mask"]) and torch.equal(out["valid"], ref["valid"])
 
 
 # ---------------------------------------------------------------------------------------------- normalisation
@@ -301,9 +308,13 @@ def test_default_pipelines():
     assert "normalize" in out["meta"] and isinstance(train, Compose)
     train.set_epoch(2)
     assert train.transforms[0].epoch == 2
+    x = _pattern_sample()
     ev = default_eval_transforms(stats)(_pattern_sample())
-    assert ev["image"].shape == (4, 48, 64)
-    assert default_eval_transforms()(_pattern_sample())["image"].shape == (4, 48, 64)
+    mean, std = torch.tensor(stats.mean)[:, None, None], torch.tensor(stats.std)[:, None, None]
+    # only the normalisation, by hand: (x - mean) / std where both cameras see, 0 elsewhere
+    torch.testing.assert_close(ev["image"], torch.where(x["valid"], (x["image"] - mean) / std, 0.0))
+    assert torch.equal(ev["mask"], x["mask"]) and torch.equal(ev["valid"], x["valid"])
+    assert torch.equal(default_eval_transforms()(_pattern_sample())["image"], x["image"])  # nothing at all
 
 
 # ---------------------------------------------------------------------------------------------- with the dataset
