@@ -7,6 +7,7 @@ import pytest
 from helpers import board_poses, focal_errors
 
 from rgbt.board import Board
+from rgbt.detect import Detections
 from rgbt.intrinsics import IntrinsicsError, TooFewViewsError, calibrate_camera
 from rgbt.io import ImageReadError
 
@@ -79,25 +80,27 @@ def test_plain_inputs_need_an_image_size(rig, views_by_camera):
         calibrate_camera(views_by_camera["thermal"], rig.board, model="pinhole", image_size=(640, 512))
 
 
-class FakeDetections:
-    """Just the part of ``rgbt.detect.Detections`` that calibrate_camera reads."""
-
-    def __init__(self, keys, uv, path, image_size, camera="thermal"):
-        self._keys, self._uv = keys, uv
-        self.path, self.image_size, self.camera, self.reason = path, image_size, camera, ""
-
-    def keypoints(self, include_centres=True):
-        return self._keys, self._uv
+def _detections(keys, uv, path, image_size):
+    """A real ``rgbt.detect.Detections`` holding the view's whole tags (key = 5 id + k, corners k = 0..3; the
+    centre, which calibrate_camera leaves out by default, as the corners' mean)."""
+    at = {int(k): p for k, p in zip(keys, uv, strict=True)}
+    full = [i for i in np.unique(keys // 5) if all(5 * i + k in at for k in range(4))]
+    corners = np.array([[at[5 * i + k] for k in range(4)] for i in full])
+    return Detections(np.array(full), corners, corners.mean(axis=1), image_size, path=path, camera="thermal")
 
 
 def test_detection_objects_and_size_mismatch(rig, views_by_camera):
-    dets = [FakeDetections(k, uv, f"/data/th/v{i:02d}.png", (640, 512)) for i, (k, uv) in
+    dets = [_detections(k, uv, f"/data/th/v{i:02d}.png", (640, 512)) for i, (k, uv) in
             enumerate(views_by_camera["thermal"][:10])]
+    assert sum(len(d) for d in dets) == 316  # whole tags in these views (4 to 48 per view)
     res = calibrate_camera(dets, rig.board)
+    # The same calibration as from the plain (keys, px) of those tags.
+    plain = calibrate_camera([d.keypoints(include_centres=False) for d in dets], rig.board, image_size=(640, 512))
+    np.testing.assert_allclose(res.camera.K, plain.camera.K, rtol=1e-9)
     assert res.camera.image_size == (640, 512)
     assert res.name == "thermal camera (/data/th)"
     assert res.view_paths[0] == "/data/th/v00.png"
-    dets[4] = FakeDetections(*views_by_camera["thermal"][4], "/data/th/odd.png", (320, 256))
+    dets[4] = _detections(*views_by_camera["thermal"][4], "/data/th/odd.png", (320, 256))
     with pytest.raises(IntrinsicsError, match=r"different sizes.*640x512: v00.png.*320x256: odd.png"):
         calibrate_camera(dets, rig.board)
 
