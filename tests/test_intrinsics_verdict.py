@@ -10,14 +10,13 @@ import numpy as np
 import pytest
 from helpers import make_views, observe
 
-from rgbt.board import Board
+from rgbt.board import Board, pattern_symmetries
 from rgbt.calibration import CameraModel, RigCalibration
 from rgbt.errors import CalibrationQualityError
 from rgbt.intrinsics import calibrate_camera, load_camera, save_camera
 from rgbt.intrinsics.mismatch import find_board_mismatch
 from rgbt.intrinsics.quality import Verdict, check_calibration_quality, format_quality
 from rgbt.intrinsics.verdict import THRESHOLDS, rig_verdict
-from rgbt.patterns import pattern_symmetries
 from rgbt.rig import calibrate_rig, match_keypoints
 from rgbt.synthetic import rotation_matrix
 

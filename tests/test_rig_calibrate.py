@@ -9,6 +9,8 @@ import pytest
 from helpers import board_pairs, facade_pairs, rotation_angle_deg
 
 from rgbt.calibration import load_calibration, save_calibration
+from rgbt.intrinsics import calibrate_camera
+from rgbt.rig import match_keypoints
 from rgbt.rig.calibrate import calibrate_rig
 from rgbt.rig.summary import format_summary
 from rgbt.synthetic import make_rig
@@ -73,3 +75,22 @@ def test_calibrate_rig_exact_projections(rig, exact0, tmp_path):
 def test_calibrate_rig_second_rig():
     rig = make_rig(seed=7, baseline_m=0.03, rgb_size=(2000, 1500), thermal_size=(384, 288))
     _check_rig_result(rig, board_pairs(rig, 16, seed=8), facade_pairs(rig, 4, seed=9), BOUNDS["rig7"])
+
+
+def test_calibrate_rig_on_estimated_intrinsics(rig, exact0, views_by_camera, thermal_radtan):
+    """The rig on each camera's *own calibration* (24 views, 0.25 px noise), not on the true cameras: the pose
+    absorbs some intrinsics error, and registration stays close to what the true cameras give (0.170 / 0.160)."""
+    rgb = calibrate_camera(views_by_camera["rgb"], rig.board, image_size=rig.rgb.image_size, name="rgb").camera
+    thermal = thermal_radtan.camera
+    assert abs(rgb.K[0, 0] - rig.rgb.K[0, 0]) > 0.1 and abs(thermal.K[0, 0] - rig.thermal.K[0, 0]) > 0.1  # 0.63, 0.70
+
+    def again(ps):  # the same detections, undistorted with the estimated lenses
+        return [match_keypoints(*p.rgb_all, *p.thermal_all, rgb, thermal, name=p.name) for p in ps]
+
+    pairs, facades = exact0
+    cal = calibrate_rig(again(pairs), rgb, thermal, rig.board, distance_m=30.0, checks=again(facades)).calibration
+    # ~1.5x the measured values
+    assert rotation_angle_deg(cal.extrinsics.R, rig.R) < 0.17  # measured 0.113 deg
+    assert np.linalg.norm(cal.extrinsics.t_m - rig.t) < 2.7e-3  # measured 1.78 mm
+    assert cal.errors["checks"]["homography"]["overall"]["rms"] < 0.325  # measured 0.217 px
+    assert cal.errors["registration"]["board_plane"]["overall"]["rms"] < 0.28  # measured 0.184 px
