@@ -20,24 +20,33 @@ from rgbt.calibration import CameraModel
 from rgbt.intrinsics import calibrate_camera
 from rgbt.intrinsics.fit import _cv_message, _view_named_in
 
+# Bounds at ~1.5x the values measured on the fixed seeds (24 views, seed 1, 0.25 px noise): relative focal error
+# (fx, fy), principal-point error (px), |k1 error|, the fitted lens vs the true one over the covered cells and
+# inside their outer ring (px).
+RADTAN_BOUNDS = {
+    # measured (0.00031, 0.00028), (0.070, 0.386) px, 0.0015, 0.350 px, 0.202 px
+    "rgb": {"focal": 0.00047, "pp_px": 0.58, "k1": 0.0023, "lens_px": 0.53, "lens_inner_px": 0.30},
+    # measured (0.00092, 0.00154), (1.464, 0.364) px, 0.00044, 0.681 px, 0.379 px
+    "thermal": {"focal": 0.0023, "pp_px": 2.2, "k1": 0.00066, "lens_px": 1.0, "lens_inner_px": 0.57},
+}
+
 
 @pytest.mark.parametrize("name", ["rgb", "thermal"])
 def test_radtan_recovers_the_synthetic_cameras(rig, views_by_camera, name):
     truth = camera_of(rig, name)
     views = views_by_camera[name]
     res = calibrate_camera(views, rig.board, image_size=truth.image_size)
+    bound = RADTAN_BOUNDS[name]
     assert res.camera.views_used == len(views) >= 20
-    assert np.all(focal_errors(res, truth) < FOCAL_TOL[name]), (res.camera.K, truth.K)
-    assert np.allclose(res.camera.K[:2, 2], truth.K[:2, 2], atol=0.004 * truth.width)
-    # 0.25 px per axis -> RMS of the 2D residual ~ 0.25 * sqrt(2) = 0.354 px
+    assert np.all(focal_errors(res, truth) < bound["focal"]), (res.camera.K, truth.K)
+    assert np.abs(res.camera.K[:2, 2] - truth.K[:2, 2]).max() < bound["pp_px"]
+    # 0.25 px per axis -> RMS of the 2D residual ~ 0.25 * sqrt(2) = 0.354 px (measured 0.349, 0.350)
     assert 0.30 < res.rms_px < 0.40
-    if name == "thermal":
-        assert res.rms_px <= 0.5
-        assert abs(res.camera.dist_coeffs[0] - truth.dist_coeffs[0]) < 0.03
-    # The fitted lens agrees with the true one to well under a pixel wherever the board went
-    # (the frame's outermost edge included), and to half a pixel inside the outer ring of cells.
-    assert max_model_difference_px(res.camera, truth, res.coverage.cells) < 1.0
-    assert max_model_difference_px(res.camera, truth, interior(res.coverage.cells)) < 0.5
+    assert abs(res.camera.dist_coeffs[0] - truth.dist_coeffs[0]) < bound["k1"]
+    # The fitted lens agrees with the true one wherever the board went (the frame's outermost edge included), and
+    # more closely inside the outer ring of cells.
+    assert max_model_difference_px(res.camera, truth, res.coverage.cells) < bound["lens_px"]
+    assert max_model_difference_px(res.camera, truth, interior(res.coverage.cells)) < bound["lens_inner_px"]
     assert not res.rejected_views and len(res.rejected_corners) == 0
     assert res.coverage.fraction == 1.0 and not res.coverage.missing_corners
     assert not any("corner" in w for w in res.warnings)
@@ -57,8 +66,10 @@ def test_every_model_fits_the_strongly_distorted_thermal_camera(rig, views_by_ca
     res = calibrate_camera(views_by_camera["thermal"], rig.board, model=model, image_size=truth.image_size)
     assert res.camera.model == model
     assert len(res.camera.dist_coeffs) == {"pinhole-radtan": 5, "pinhole-rational": 8, "fisheye": 4}[model]
-    assert np.all(focal_errors(res, truth) < FOCAL_TOL["thermal"])
-    assert res.rms_px <= 0.5
+    # measured fy errors 0.00154 (radtan), 0.00156 (rational), 0.00127 (fisheye); RMS 0.350 for all three
+    assert np.all(focal_errors(res, truth) < {"pinhole-radtan": 0.0023, "pinhole-rational": 0.0023,
+                                              "fisheye": 0.0019}[model])
+    assert 0.30 < res.rms_px < 0.40
     assert res.std_method.startswith("cv2.calibrateCameraExtended" if model != "fisheye" else "Gauss-Newton")
     assert all(np.isfinite(res.std[k]) and res.std[k] > 0 for k in ("fx", "fy", "cx", "cy"))
     assert np.all(np.isfinite(res.std["dist_coeffs"])) and len(res.std["dist_coeffs"]) == len(res.camera.dist_coeffs)
