@@ -106,7 +106,7 @@ def test_recovered_fisheye_tags_fit_a_calibration_from_decoded_tags():
     names = ("TUM_VI", "right", "r45", "top")
     decoded = [detect_file(root / f"{n}.png", board, recover=False) for n in names]
     cal = calibrate_camera(decoded, board, "fisheye", image_size=(1024, 1024), min_views=4)
-    assert cal.rms_px < 0.3
+    assert cal.rms_px < 0.23  # measured 0.153 px
     poses = {Path(v).stem: pose for v, pose in zip(cal.view_paths, cal.board_poses, strict=True)}
     for name in ("right", "top"):
         R, t = poses[name]
@@ -127,25 +127,37 @@ def vimslab():
 def test_vimslab_heated_boards_found(vimslab):
     assert vimslab["all thermal frames"].ok, vimslab["all thermal frames"].found
     assert vimslab["all rgb frames"].ok, vimslab["all rgb frames"].found
-    for cam in ("thermal_5003", "thermal_5270", "rgb_13020556_resized640", "rgb_13232653"):
-        assert vimslab[cam].values["rms_px"] < 0.6, (cam, vimslab[cam].rms)
+    # calibration RMS at ~1.5x the measured values (0.185, 0.194, 0.122, 0.247 px)
+    for cam, bound in (("thermal_5003", 0.28), ("thermal_5270", 0.29), ("rgb_13020556_resized640", 0.18),
+                       ("rgb_13232653", 0.37)):
+        assert vimslab[cam].values["rms_px"] < bound, (cam, vimslab[cam].rms)
+        assert vimslab[cam].values["views_used"] == 8
 
 
 def test_vimslab_labels_agree_between_cameras(vimslab):
     """One homography per frame maps the RGB corners onto the thermal ones to well under a pixel:
     the two cameras labelled every board (partial views too) the same way."""
-    for item, row in vimslab.items():
-        if item.startswith("registration"):
-            assert row.values["frames"] == 8 and row.values["per_frame_h_mean_px"] < 0.6, (item, row.rms)
+    # ~1.5x the measured values: per-frame homography 0.135 / 0.163 px, rig board-plane 0.511 / 0.433 px
+    bounds = {"rgb_13020556_resized640": (0.20, 0.77), "rgb_13232653": (0.245, 0.65)}
+    rows = {item: row for item, row in vimslab.items() if item.startswith("registration")}
+    assert len(rows) == 2
+    for item, row in rows.items():
+        h_bound, plane_bound = bounds[item.split()[1]]
+        assert row.values["frames"] == 8 and row.values["per_frame_h_mean_px"] < h_bound, (item, row.rms)
+        assert row.values["board_plane_rms"] < plane_bound, (item, row.values)
 
 
 def test_mrt_coded_board_calibrates():
     (row,) = _check_mrt(_need("mrt_thermal_coded_checkerboard"), False, step=3)
-    assert row.values["frames"] == 20 and row.values["corners"] >= 20 * 40
-    assert row.values["rms_px"] < 0.6 and 340 < row.values["fx"] < 410
+    assert row.values["frames"] == 20 and row.values["corners"] >= 940  # measured 985 (20 x 60 on the board)
+    assert row.values["rms_px"] < 0.21  # measured 0.138 px
+    # no reference focal length for this set: within 1 % of the measured 373.7 px (a regression bound)
+    assert abs(row.values["fx"] / 373.7 - 1) < 0.01, row.values["fx"]
 
 
 def test_sean85914_pair():
     rows = {r.item: r for r in _check_sean(_need("sean85914_realsense_thermal_pair"), False)}
     assert rows["thermal"].ok and rows["rgb"].ok
-    assert float(rows["thermal"].rms) < 1.0 and float(rows["rgb"].rms) < 1.0
+    # one board pose with the author's intrinsics: RMS at ~1.5x the measured 0.660 (thermal) and 0.376 px (RGB)
+    assert float(rows["thermal"].rms) < 1.0 and float(rows["rgb"].rms) < 0.56
+    assert float(rows["registration rgb -> thermal"].rms) < 0.87  # measured 0.58 px
