@@ -45,8 +45,10 @@ class Bug:
     what: str
     patches: tuple[Patch, ...]
     tests: tuple[str, ...]
+    slow_tests: tuple[str, ...] = ()  # run too with --slow (end to end on rendered flights: minutes each)
 
 
+_E2E = "tests/test_cmd_calibrate.py::test_end_to_end_synthetic_rig"
 _EXTR_FINAL = 'Rf, tf = avail[chosen]["R"], avail[chosen]["t_m"]'
 
 BUGS: tuple[Bug, ...] = (
@@ -54,17 +56,17 @@ BUGS: tuple[Bug, ...] = (
         (Patch("rgbt/rig/extrinsics.py", _EXTR_FINAL,
                'Rf, tf = cv2.Rodrigues(np.radians([0.0, 0.015, 0.0]))[0] @ avail[chosen]["R"], avail[chosen]["t_m"]'),),
         ("tests/test_rig_extrinsics.py::test_extrinsics_exact_projections",
-         "tests/test_rig_calibrate.py::test_calibrate_rig_second_rig")),
+         "tests/test_rig_calibrate.py::test_calibrate_rig_second_rig"), (_E2E,)),
     Bug("rig-rotation-0.025deg", "calibrate_rig turns the solved R by 0.025 deg about y before using it",
         (Patch("rgbt/rig/calibrate.py", "    inl = set(ext.inliers)\n",
                '    ext.R = __import__("cv2").Rodrigues(np.radians([0.0, 0.025, 0.0]))[0] @ ext.R\n'
                "    inl = set(ext.inliers)\n"),),
-        ("tests/test_rig_calibrate.py",)),
+        ("tests/test_rig_calibrate.py",), (_E2E,)),
     Bug("rig-translation-0.8mm", "solve_extrinsics returns t moved by 0.8 mm along x",
         (Patch("rgbt/rig/extrinsics.py", _EXTR_FINAL,
                'Rf, tf = avail[chosen]["R"], avail[chosen]["t_m"] + np.array([0.0008, 0.0, 0.0])'),),
         ("tests/test_rig_extrinsics.py::test_extrinsics_exact_projections",
-         "tests/test_rig_calibrate.py::test_calibrate_rig_second_rig")),
+         "tests/test_rig_calibrate.py::test_calibrate_rig_second_rig"), (_E2E,)),
     Bug("board-render-+0.5px", "AprilTag boards rendered half a pixel to the right of where the points say",
         (Patch("rgbt/board/render.py", "        x0 = margin_m + c * board.pitch_m\n        y0 = margin_m + r",
                "        x0 = margin_m + c * board.pitch_m + 0.5 / px_per_m\n        y0 = margin_m + r"),),
@@ -102,7 +104,7 @@ def patch_problems(root: Path = REPO, bugs: tuple[Bug, ...] = BUGS) -> list[str]
             n = path.read_text().count(p.old)
             if n != 1:
                 out.append(f"{bug.name}: {p.file}: the target occurs {n} times, expected once: {p.old!r}")
-        for t in bug.tests:
+        for t in bug.tests + bug.slow_tests:
             if not (root / t.split("::")[0]).is_file():
                 out.append(f"{bug.name}: test file {t.split('::')[0]} does not exist")
     return out
@@ -146,11 +148,16 @@ def check_copy_imports(root: Path) -> None:
         raise SystemExit(f"the copy imports rgbt from {got}, not from {root}")
 
 
+def _tests_of(bug: Bug, slow: bool) -> tuple[str, ...]:
+    return bug.tests + (bug.slow_tests if slow else ())
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--only", action="append", default=[], help="run only the bug of this name (repeatable)")
     ap.add_argument("--no-control", action="store_true", help="skip the control run on an unpatched copy")
     ap.add_argument("--list", action="store_true", help="list the bugs and their tests, then exit")
+    ap.add_argument("--slow", action="store_true", help="also run each bug's end-to-end tests (minutes per bug)")
     ap.add_argument("--timeout", type=float, default=900.0, help="seconds per pytest run (default 900)")
     ap.add_argument("--verbose", action="store_true", help="print each run's pytest output")
     args = ap.parse_args(argv)
@@ -159,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"unknown bug name(s); known: {', '.join(b.name for b in BUGS)}")
     if args.list:
         for b in bugs:
-            print(f"{b.name}: {b.what}\n  tests: {' '.join(b.tests)}")
+            print(f"{b.name}: {b.what}\n  tests: {' '.join(b.tests)}"
+                  + (f"\n  with --slow: {' '.join(b.slow_tests)}" if b.slow_tests else ""))
         return 0
     problems = patch_problems()
     if problems:
@@ -170,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_control:
             root = copy_repo(Path(tmp) / "control")
             check_copy_imports(root)
-            tests = tuple(dict.fromkeys(t for b in bugs for t in b.tests))
+            tests = tuple(dict.fromkeys(t for b in bugs for t in _tests_of(b, args.slow)))
             t0 = time.time()
             failed, passed, tail = run_tests(root, tests, args.timeout)
             print(f"control (no bug): {passed} passed, {failed} failed in {time.time() - t0:.0f} s", flush=True)
@@ -182,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
             root = copy_repo(Path(tmp) / f"bug{i}")
             apply_bug(root, bug)
             t0 = time.time()
-            failed, passed, tail = run_tests(root, bug.tests, args.timeout)
+            failed, passed, tail = run_tests(root, _tests_of(bug, args.slow), args.timeout)
             dt = time.time() - t0
             rows.append((bug, failed, passed, dt))
             print(f"{bug.name}: {failed} failed, {passed} passed ({dt:.0f} s)", flush=True)

@@ -26,7 +26,7 @@ def test_every_patch_applies_once_and_every_named_test_exists(tmp_path):
     assert len(names) == len(set(names)) >= 7
     for bug in pb.BUGS:
         assert bug.patches and bug.tests, bug.name
-        for t in bug.tests:
+        for t in bug.tests + bug.slow_tests:
             path, _, func = t.partition("::")
             if func:
                 assert re.search(rf"^def {re.escape(func)}\(", (REPO / path).read_text(), re.M), t
