@@ -149,30 +149,51 @@ def test_opencv_fisheye_error_names_the_view(rig, views_by_camera):
     assert "/" not in _cv_message(e.value) and "in function" not in _cv_message(e.value)
 
 
-@pytest.mark.parametrize("named", [True, False])
-def test_fisheye_drops_a_view_the_solver_refuses(rig, views_by_camera, monkeypatch, named):
-    """A view the fisheye solver refuses is dropped with its reason and the fit goes on."""
+def _degenerate_view(uv: np.ndarray) -> np.ndarray:
+    """Points at two places and one beside them: not on one line, but OpenCV's fisheye solver cannot pose it."""
+    bad = np.tile(uv[:2], (len(uv) // 2 + 1, 1))[: len(uv)].copy()
+    bad[-1] += [30.0, -40.0]
+    return bad
+
+
+def test_fisheye_drops_a_view_the_solver_refuses(rig, views_by_camera):
+    """A view the real fisheye solver refuses (its message names no view from rgbt's start) is dropped with its
+    reason and the fit goes on."""
     views = list(views_by_camera["thermal"][:10])
     keys, uv = views_by_camera["thermal"][12]
-    views.insert(2, (keys, uv, "refused.png"))
-    real = cv2.fisheye.calibrate
-
-    def picky(obj, img, *args, **kw):
-        # OpenCV's behaviour for a view it cannot initialise (its message, verbatim but for the index).
-        for i, p in enumerate(img):
-            if len(p) == len(uv) and np.array_equal(np.asarray(p).reshape(-1, 2), uv):
-                where = f"for input array {i}" if named else ""
-                raise cv2.error(f"OpenCV(5.1.0) /io/opencv/modules/calib/src/fisheye.cpp:1018: error: (-5:Bad "
-                                f"argument) Cannot compute the initial pose {where}: the view is degenerate in "
-                                "function 'CalibrateExtrinsics'")
-        return real(obj, img, *args, **kw)
-
-    monkeypatch.setattr(cv2.fisheye, "calibrate", picky)
+    views.insert(2, (keys, _degenerate_view(uv), "refused.png"))
     res = calibrate_camera(views, rig.board, model="fisheye", image_size=rig.thermal.image_size)
     assert [r.path for r in res.rejected_views] == ["refused.png"]
-    assert "fisheye solver" in res.rejected_views[0].reason
-    if named:
-        assert "Cannot compute the initial pose" in res.rejected_views[0].reason
+    assert "fisheye solver" in res.rejected_views[0].reason and "least spread" in res.rejected_views[0].reason
     assert res.camera.views_used == 10
-    assert np.all(focal_errors(res, rig.thermal) < 0.01)
+    assert np.all(focal_errors(res, rig.thermal) < 0.0009)  # measured (0.00050, 0.00058)
 
+
+def test_fisheye_drops_the_view_opencv_names(rig, views_by_camera, monkeypatch):
+    """When OpenCV's message names the view ("for input array N", as it does from an identity start), that view
+    is dropped at once. The error raised is OpenCV's own, produced by the real solver on the degenerate view."""
+    keys, uv = views_by_camera["thermal"][12]
+    bad = _degenerate_view(uv)
+    obj = [rig.board.keypoint_positions(k).reshape(-1, 1, 3) for k, _ in views_by_camera["thermal"][:6]]
+    img = [u.reshape(-1, 1, 2) for _, u in views_by_camera["thermal"][:6]]
+    with pytest.raises(cv2.error) as real_error:
+        cv2.fisheye.calibrate([*obj[:4], rig.board.keypoint_positions(keys).reshape(-1, 1, 3), *obj[4:]],
+                              [*img[:4], bad.reshape(-1, 1, 2), *img[4:]], (640, 512), np.eye(3), np.zeros(4),
+                              flags=cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW)
+    assert "Cannot compute the initial pose for input array 4" in str(real_error.value)
+    views = list(views_by_camera["thermal"][:10])
+    views.insert(2, (keys, bad, "refused.png"))
+    real = cv2.fisheye.calibrate
+
+    def from_identity(obj, img, *args, **kw):  # rgbt starts from a guess; make the solver name the view as above
+        for i, p in enumerate(img):
+            if np.array_equal(np.asarray(p).reshape(-1, 2), bad):
+                raise cv2.error(str(real_error.value).replace("input array 4", f"input array {i}"))
+        return real(obj, img, *args, **kw)
+
+    monkeypatch.setattr(cv2.fisheye, "calibrate", from_identity)
+    res = calibrate_camera(views, rig.board, model="fisheye", image_size=rig.thermal.image_size)
+    assert [r.path for r in res.rejected_views] == ["refused.png"]
+    assert "found this view degenerate" in res.rejected_views[0].reason
+    assert "Cannot compute the initial pose" in res.rejected_views[0].reason
+    assert res.camera.views_used == 10 and np.all(focal_errors(res, rig.thermal) < 0.0009)

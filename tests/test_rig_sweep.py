@@ -22,10 +22,10 @@ def test_resize_sweep(flight_a):
     flight_dir, cal, truth = flight_a
     board = load_board(flight_dir / "board.yaml")
     pairs = pair_images(flight_dir / "board/rgb", flight_dir / "board/thermal").pairs[:4]
-    th = {}
+    th, th_det = {}, {}
     for pr in pairs:
-        k, uv = detect_file(pr.thermal, board, camera="thermal").keypoints(include_centres=True)
-        th[pr.name] = (k, uv)
+        th_det[pr.name] = detect_file(pr.thermal, board, camera="thermal")
+        th[pr.name] = th_det[pr.name].keypoints(include_centres=True)
     rows = resize_sweep(pairs, cal.rgb, cal.thermal, th,
                         lambda img: detect(img, board, camera="rgb").keypoints(include_centres=True),
                         scales=(0.9, 0.5, 0.1), heldout=[pairs[-1].name])
@@ -40,8 +40,7 @@ def test_resize_sweep(flight_a):
     true_views = {Path(r["rgb"]).stem: r for r in truth["images"] if r["kind"] == "board"}
     n_full, errs = 0, []
     for pr in pairs[:3]:
-        pp = pair_points(detect_file(pr.rgb, board, camera="rgb"), detect_file(pr.thermal, board, camera="thermal"),
-                         cal.rgb, cal.thermal)
+        pp = pair_points(detect_file(pr.rgb, board, camera="rgb"), th_det[pr.name], cal.rgb, cal.thermal)
         rec = true_views[pr.name]
         for cam, px in (("rgb", pp.rgb_px), ("thermal", pp.thermal_px)):
             keys = (5 * np.asarray(rec[f"{cam}_ids"])[:, None] + np.arange(5)).ravel()
