@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from rgbt.calibration import RigCalibration, homography_from_extrinsics, load_calibration, save_calibration
+from rgbt.calibration import RigCalibration, load_calibration, save_calibration
 from rgbt.cli import main
 from rgbt.errors import CalibrationError
 from rgbt.report import (
@@ -143,9 +143,20 @@ def test_overlay_warp_conventions(small_rig):
     rgb_und = cal.rgb.undistort_points(view.rgb_points.reshape(-1, 2))
     q = cv2.perspectiveTransform(rgb_und.reshape(-1, 1, 2), cal.homography.H).reshape(-1, 2)
     assert np.abs(q - th_true).max() < 1e-6
-    # Both overlays are thermal-sized RGB images.
-    for img in (overlay_checkerboard(warped, th_u), overlay_edges(warped, th_u)):
+    # Both overlays are thermal-sized RGB images; the checkerboard's even tiles are the warped RGB itself, its odd
+    # tiles the thermal image through the inferno colour map; the edge overlay is the thermal image at half grey
+    # with the two cameras' edges painted in.
+    board_img, edges = overlay_checkerboard(warped, th_u), overlay_edges(warped, th_u)
+    for img in (board_img, edges):
         assert img.shape == (*th_u.shape, 3) and img.dtype == np.uint8
+    yy, xx = np.mgrid[0 : th_u.shape[0], 0 : th_u.shape[1]]
+    even = (yy // 32 + xx // 32) % 2 == 0
+    assert np.array_equal(board_img[even], warped[even])
+    inferno = cv2.cvtColor(cv2.applyColorMap(th_u, cv2.COLORMAP_INFERNO), cv2.COLOR_BGR2RGB)
+    assert np.array_equal(board_img[~even], inferno[~even])
+    plain = (edges == edges[..., :1]).all(axis=2) & (edges[..., 0] < 128)  # grey pixels: no edge painted there
+    assert plain.mean() > 0.5 and np.array_equal(edges[plain][:, 0], (th_u // 2)[plain])
+    assert (edges == (0, 255, 0)).all(axis=2).any() and (edges == (255, 0, 255)).all(axis=2).any()
 
 
 def test_warp_accepts_reduced_decode(small_rig):
@@ -157,15 +168,28 @@ def test_warp_accepts_reduced_decode(small_rig):
     half = cv2.resize(view.rgb, (400, 300), interpolation=cv2.INTER_AREA)
     red = warp_rgb_to_thermal(cal, half).astype(float)
     m = (full.sum(axis=2) > 0) & (red.sum(axis=2) > 0)
-    assert np.abs(full - red)[m].mean() < 12
+    assert np.abs(full - red)[m].mean() < 4.4  # measured 2.91 grey levels (the half-size decode is blurrier)
+    # The two pictures are not shifted: least-squares shift of the difference along the image gradient (thermal
+    # px). Measured (0.0013, -0.0008); dropping the half-pixel terms of the reduced map gives (0.30, 0.31).
+    g = full.mean(axis=2)
+    gx, gy = cv2.Sobel(g, cv2.CV_64F, 1, 0, ksize=3) / 8, cv2.Sobel(g, cv2.CV_64F, 0, 1, ksize=3) / 8
+    shift = np.linalg.lstsq(np.c_[gx[m], gy[m]], (red - full).mean(axis=2)[m], rcond=None)[0]
+    assert np.abs(shift).max() < 0.01, shift
 
 
 def test_plane_homography_is_the_calibration_one(small_rig):
     cal = small_rig.calibration(distance_m=25.0)
     n = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0])
     H = plane_homography(cal, n, 3.0)
-    np.testing.assert_array_equal(H, homography_from_extrinsics(cal.rgb.K, cal.thermal.K, cal.extrinsics.R,
-                                                                cal.extrinsics.t_m, 3.0, normal=n))
+    # Independently: points of the plane n·X = 3 m seen by both pinhole cameras, and cv2.findHomography on them.
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.8, 0.8, (40, 2))
+    X = np.c_[xy, (3.0 - xy @ n[:2]) / n[2]]
+    R, t = cal.extrinsics.R, cal.extrinsics.t_m
+    u_r = X @ cal.rgb.K.T
+    u_t = (X @ R.T + t) @ cal.thermal.K.T
+    H_pts, _ = cv2.findHomography(u_r[:, :2] / u_r[:, 2:], u_t[:, :2] / u_t[:, 2:], 0)
+    np.testing.assert_allclose(H / H[2, 2], H_pts / H_pts[2, 2], rtol=1e-6, atol=1e-9)
     bare = RigCalibration(rgb=cal.rgb, thermal=cal.thermal, homography=cal.homography)
     with pytest.raises(CalibrationError, match="needs the calibration's extrinsics"):
         plane_homography(bare, n, 3.0)
