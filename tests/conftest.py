@@ -92,3 +92,14 @@ def flight_b(tmp_path_factory):
     out = generate_dataset(tmp_path_factory.mktemp("rig_b"), n_board=12, n_facade=3, seed=5,
                            rgb_size=(2000, 1500), baseline_m=0.03, board=PAPER_BOARD, progress=False)
     return out, calibrate_flight(out), load_ground_truth(out)
+
+
+# --- property-based tests (hypothesis): one profile for every tests/test_properties_*.py, fast and repeatable
+try:
+    from hypothesis import HealthCheck, settings
+except ImportError:  # hypothesis is in the dev extra; without it only the property tests fail (at import)
+    pass
+else:
+    settings.register_profile("rgbt", max_examples=40, deadline=None, derandomize=True, print_blob=True,
+                              suppress_health_check=[HealthCheck.too_slow])
+    settings.load_profile("rgbt")

@@ -1,0 +1,479 @@
+"""Mutation check of rgbt's numeric core: plant small bugs one at a time and see whether the tests notice.
+
+Not part of the test suite (it is slow: one pytest run per mutant). A small AST mutator of its own, not
+mutmut: mutmut 3 copies the whole tree and runs the full suite to map tests, far too slow on 2 shared cores.
+Here every top-level function and method of a module is mutated one site at a time; the mutant is
+compiled on its own and swapped into the *live* function object (``func.__code__``) in a forked child of a
+process that has already imported rgbt, torch, kornia and cv2, so every caller (``from x import f``
+included) runs the mutant and a mutant costs only its tests, not the imports. Each mutant runs the module's
+fast targeted test subset (``MODULE_TESTS``) with ``-x`` and a timeout.
+
+Operators: ``+`` <-> ``-``, ``*`` <-> ``/``, ``//`` -> ``/``, ``**`` -> ``*``, ``&`` <-> ``|``, augmented
+assignments likewise; comparison flips (``<`` <-> ``<=``, ``>`` <-> ``>=``, ``==`` <-> ``!=``, ``is`` <->
+``is not``, ``in`` <-> ``not in``); numeric constants (0 -> 1, 1 -> 0 and 2, other ints +1, floats x2,
+0.0 -> 1.0, 0.5 -> -0.5); ``True`` <-> ``False``; a dropped unary minus or ``not``; ``and`` <-> ``or``;
+``return x`` -> ``return None``. Not mutated: module-level statements, docstrings, strings, subscript
+indices, ``raise`` statements (messages), and functions in ``SKIP_FUNCTIONS``.
+
+Usage::
+
+    python scripts/mutation_check.py --list                     # modules, their tests, mutant counts
+    python scripts/mutation_check.py rgbt/pixels.py --budget 600 [--survivors] [--json out.json]
+    python scripts/mutation_check.py --all --budget 900         # every module in MODULE_TESTS
+
+Table columns: mutants (generated; with a budget, those not reached count as ``not run``), killed (a test
+failed or errored), survived (every test passed), timeout (ran over ``--timeout``; counted as killed),
+equivalent (survivors listed in ``EQUIVALENT`` with the reason they cannot be told apart), killed % =
+(killed + timeout + equivalent) / mutants run. Exit code 0 (also when mutants survive: this is a report).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import copy
+import importlib
+import json
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# module -> the fast tests that exercise it (pytest node ids relative to the repository root)
+MODULE_TESTS: dict[str, list[str]] = {
+    "rgbt/pixels.py": ["tests/test_properties_pixels.py", "tests/test_mutation_pixels.py"],
+    "rgbt/rig/paper.py": ["tests/test_rig_paper.py", "tests/test_mutation_paper.py"],
+    "rgbt/export/plan.py": ["tests/test_mutation_export.py", "tests/test_export_plan.py"],
+    "rgbt/export/writer.py": ["tests/test_mutation_export.py", "tests/test_export_writer.py"],
+    "rgbt/export/shard.py": ["tests/test_mutation_export.py", "tests/test_export_resume.py"],
+    "rgbt/rig/extrinsics.py": ["tests/test_rig_extrinsics.py"],
+    "rgbt/calibration.py": ["tests/test_properties_calibration.py", "tests/test_calibration.py"],
+    "rgbt/board/symmetry.py": ["tests/test_properties_board.py", "tests/test_board_symmetry.py"],
+    "rgbt/board/layout.py": ["tests/test_properties_board.py", "tests/test_board_layout.py"],
+    "rgbt/warp.py": ["tests/test_warp.py", "tests/test_warp_plane.py"],
+    "rgbt/intrinsics/fit.py": ["tests/test_intrinsics_fit.py"],
+    "rgbt/detect/refine.py": ["tests/test_detect_refine.py"],
+    "rgbt/detect/edges.py": ["tests/test_detect_refine.py"],
+    "rgbt/detect/template.py": ["tests/test_detect_refine.py"],
+}
+
+# functions not mutated (module -> qualnames): error-message builders and the like
+SKIP_FUNCTIONS: dict[str, set[str]] = {
+    "rgbt/pixels.py": {"per_item"},  # argument plumbing of the warp's batch API, not pixel geometry
+    "rgbt/intrinsics/fit.py": {"_cv_message", "_view_named_in"},
+}
+
+# survivors that no test can kill: the mutant computes the same thing (key: ``Mutant.key``)
+EQUIVALENT: dict[str, str] = {}
+
+_CMP_FLIP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
+             ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is, ast.In: ast.NotIn, ast.NotIn: ast.In}
+_BIN_FLIP = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult, ast.FloorDiv: ast.Div,
+             ast.Pow: ast.Mult, ast.BitAnd: ast.BitOr, ast.BitOr: ast.BitAnd}
+_SYM = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.FloorDiv: "//", ast.Pow: "**", ast.BitAnd: "&",
+        ast.BitOr: "|", ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!=",
+        ast.Is: "is", ast.IsNot: "is not", ast.In: "in", ast.NotIn: "not in", ast.And: "and", ast.Or: "or"}
+
+
+@dataclass
+class Mutant:
+    module: str
+    qualname: str
+    node_index: int  # position of the mutated node in ast.walk(function)
+    variant: int  # which of the node's mutations
+    lineno: int
+    col: int
+    desc: str
+    line_text: str
+    status: str = "not run"
+    seconds: float = 0.0
+
+    @property
+    def key(self) -> str:
+        """Stable name (survives lines moving): module::qualname::source line::column::mutation."""
+        return f"{self.module}::{self.qualname}::{self.line_text.strip()}::{self.col}::{self.desc}"
+
+
+@dataclass
+class Result:
+    module: str
+    mutants: list[Mutant] = field(default_factory=list)
+    baseline_s: float = 0.0
+    error: str = ""
+
+
+# --- generating mutants -----------------------------------------------------------------------------------------
+def _functions(tree: ast.Module) -> list[tuple[str, ast.FunctionDef | ast.AsyncFunctionDef]]:
+    """(qualname, node) of every top-level function and method (nested classes included)."""
+    out = []
+
+    def visit(body: list[ast.stmt], prefix: str) -> None:
+        for node in body:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                decos = {ast.unparse(d) for d in node.decorator_list}
+                if not any(d.endswith(".setter") or d.endswith(".deleter") for d in decos):
+                    out.append((prefix + node.name, node))
+            elif isinstance(node, ast.ClassDef):
+                visit(node.body, prefix + node.name + ".")
+
+    visit(tree.body, "")
+    return out
+
+
+def _skipped_nodes(fn: ast.AST) -> set[int]:
+    """ids of nodes not to mutate: docstrings, raise statements, subscript indices, annotations, f-strings."""
+    skip: set[int] = set()
+    body = getattr(fn, "body", [])
+    if body and isinstance(body[0], ast.Expr) and isinstance(getattr(body[0], "value", None), ast.Constant):
+        skip.update(id(n) for n in ast.walk(body[0]))
+    for node in ast.walk(fn):
+        if isinstance(node, (ast.Raise, ast.JoinedStr, ast.Assert)):
+            skip.update(id(n) for n in ast.walk(node))
+        elif isinstance(node, ast.Subscript):
+            skip.update(id(n) for n in ast.walk(node.slice) if isinstance(n, ast.Constant))
+        elif isinstance(node, (ast.arg, ast.AnnAssign)):
+            ann = node.annotation
+            if ann is not None:
+                skip.update(id(n) for n in ast.walk(ann))
+        elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            skip.update(id(n) for n in ast.walk(node.args))
+            if getattr(node, "returns", None) is not None:
+                skip.update(id(n) for n in ast.walk(node.returns))
+            for d in getattr(node, "decorator_list", []):
+                skip.update(id(n) for n in ast.walk(d))
+    return skip
+
+
+def _const_variants(v: Any) -> list[Any]:
+    if isinstance(v, bool):
+        return [not v]
+    if isinstance(v, int):
+        return [1] if v == 0 else [0, 2] if v == 1 else [v + 1]
+    if isinstance(v, float):
+        if v == 0.0:
+            return [1.0]
+        if v == 0.5:
+            return [-0.5]
+        return [v * 2]
+    return []
+
+
+def _variants(node: ast.AST, fn: ast.AST) -> list[str]:
+    """Descriptions of the mutations of one node (empty: not a mutation site)."""
+    if isinstance(node, (ast.BinOp, ast.AugAssign)) and type(node.op) in _BIN_FLIP:
+        return [f"{_SYM[type(node.op)]} -> {_SYM[_BIN_FLIP[type(node.op)]]}"]
+    if isinstance(node, ast.Compare):
+        return [f"{_SYM[type(op)]} -> {_SYM[_CMP_FLIP[type(op)]]} (#{j})" for j, op in enumerate(node.ops)
+                if type(op) in _CMP_FLIP]
+    if isinstance(node, ast.Constant) and not isinstance(node.value, (str, bytes)) and node.value is not None \
+            and node.value is not Ellipsis:
+        return [f"{node.value!r} -> {w!r}" for w in _const_variants(node.value)]
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.Not)):
+        return ["drop unary -" if isinstance(node.op, ast.USub) else "drop not"]
+    if isinstance(node, ast.BoolOp):
+        return [f"{_SYM[type(node.op)]} -> {'or' if isinstance(node.op, ast.And) else 'and'}"]
+    if isinstance(node, ast.Return) and node.value is not None and not (
+            isinstance(node.value, ast.Constant) and node.value.value is None):
+        if not any(isinstance(n, (ast.Yield, ast.YieldFrom)) for n in ast.walk(fn)):
+            return ["return None"]
+    return []
+
+
+def _own_nodes(fn: ast.AST) -> list[ast.AST]:
+    return list(ast.walk(fn))
+
+
+def mutants_of(module: str) -> tuple[list[Mutant], ast.Module, list[str]]:
+    src = (ROOT / module).read_text()
+    tree = ast.parse(src)
+    lines = src.splitlines()
+    out = []
+    skip_fns = SKIP_FUNCTIONS.get(module, set())
+    for qual, fn in _functions(tree):
+        if qual in skip_fns:
+            continue
+        skip = _skipped_nodes(fn)
+        for i, node in enumerate(_own_nodes(fn)):
+            if id(node) in skip or node is fn:
+                continue
+            for v, desc in enumerate(_variants(node, fn)):
+                ln = getattr(node, "lineno", fn.lineno)
+                out.append(Mutant(module, qual, i, v, ln, getattr(node, "col_offset", 0), desc, lines[ln - 1]))
+    return out, tree, lines
+
+
+def _replace(parent: ast.AST, old: ast.AST, new: ast.AST) -> None:
+    for name, value in ast.iter_fields(parent):
+        if value is old:
+            setattr(parent, name, new)
+            return
+        if isinstance(value, list):
+            for j, x in enumerate(value):
+                if x is old:
+                    value[j] = new
+                    return
+    raise RuntimeError("node not found in its parent")
+
+
+def _apply(fn: ast.AST, m: Mutant) -> ast.AST:
+    """A mutated copy of function node ``fn``."""
+    fn = copy.deepcopy(fn)
+    nodes = _own_nodes(fn)
+    node = nodes[m.node_index]
+    parents = {id(c): p for p in nodes for c in ast.iter_child_nodes(p)}
+    if isinstance(node, (ast.BinOp, ast.AugAssign)):
+        node.op = _BIN_FLIP[type(node.op)]()
+    elif isinstance(node, ast.Compare):
+        ops = [j for j, op in enumerate(node.ops) if type(op) in _CMP_FLIP]
+        j = ops[m.variant]
+        node.ops[j] = _CMP_FLIP[type(node.ops[j])]()
+    elif isinstance(node, ast.Constant):
+        node.value = _const_variants(node.value)[m.variant]
+    elif isinstance(node, ast.UnaryOp):
+        _replace(parents[id(node)], node, node.operand)
+    elif isinstance(node, ast.BoolOp):
+        node.op = ast.Or() if isinstance(node.op, ast.And) else ast.And()
+    elif isinstance(node, ast.Return):
+        node.value = ast.Constant(None)
+    return fn
+
+
+def _compile_function(fn: ast.AST, freevars: tuple[str, ...], filename: str) -> Any:
+    """The code object of function node ``fn`` (decorators dropped) with the closure variables ``freevars``."""
+    fn = copy.deepcopy(fn)
+    fn.decorator_list = []
+    if freevars:
+        assigns = [ast.Assign(targets=[ast.Name(v, ast.Store())], value=ast.Constant(None)) for v in freevars]
+        outer = ast.FunctionDef(name="__mutation_outer__", args=ast.arguments([], [], None, [], [], None, []),
+                                body=[*assigns, fn, ast.Return(ast.Name(fn.name, ast.Load()))], decorator_list=[],
+                                returns=None, type_comment=None, lineno=fn.lineno, col_offset=0)
+        body: list[ast.stmt] = [outer]
+    else:
+        body = [fn]
+    mod = ast.fix_missing_locations(ast.Module(body=body, type_ignores=[]))
+    code = compile(mod, filename, "exec")
+
+    def find(c: Any) -> Any:
+        for k in c.co_consts:
+            if hasattr(k, "co_name"):
+                if k.co_name == fn.name and (not freevars or k.co_freevars):
+                    return k
+                if k.co_name == "__mutation_outer__":
+                    return find(k)
+        return None
+
+    return find(code)
+
+
+def _target(mod: Any, qualname: str) -> Any:
+    """The live function object behind ``qualname`` (properties, static/class methods and caches unwrapped)."""
+    obj = mod
+    for part in qualname.split("."):
+        obj = obj.__dict__[part] if hasattr(obj, "__dict__") and part in obj.__dict__ else getattr(obj, part)
+    if isinstance(obj, property):
+        obj = obj.fget
+    if isinstance(obj, (staticmethod, classmethod)):
+        obj = obj.__func__
+    while not hasattr(obj, "__code__") and hasattr(obj, "__wrapped__"):
+        obj = obj.__wrapped__
+    return obj
+
+
+# --- running ---------------------------------------------------------------------------------------------------
+def _preimport() -> None:
+    for name in ("numpy", "torch", "kornia", "cv2", "pytest", "rgbt", "rgbt.warp", "rgbt.synthetic",
+                 "rgbt.export", "rgbt.rig", "rgbt.intrinsics", "rgbt.detect"):
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001 - an optional package missing only costs import time later
+            pass
+
+
+def _module_name(module: str) -> str:
+    return module[:-3].replace("/", ".")
+
+
+def _run_child(module: str, tree: ast.Module | None, m: Mutant | None, tests: list[str], timeout: float,
+               verbose: bool) -> tuple[str, float]:
+    """Fork; the child swaps in the mutant and runs the tests. Returns (status, seconds)."""
+    t0 = time.monotonic()
+    pid = os.fork()
+    if pid == 0:  # child
+        rc = 3
+        try:
+            os.setpgid(0, 0)
+            if not verbose:
+                fd = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(fd, 1)
+                os.dup2(fd, 2)
+            if m is not None and tree is not None:
+                mod = importlib.import_module(_module_name(module))
+                fns = dict(_functions(tree))
+                target = _target(mod, m.qualname)
+                code = _compile_function(_apply(fns[m.qualname], m), target.__code__.co_freevars,
+                                         str(ROOT / module))
+                if code is None or code.co_freevars != target.__code__.co_freevars:
+                    os._exit(97)
+                target.__code__ = code
+            import pytest
+
+            rc = int(pytest.main([*tests, "-x", "-q", "-p", "no:cacheprovider", "--no-header", "-W",
+                                  "ignore::pytest.PytestUnraisableExceptionWarning"]))
+        except BaseException:  # noqa: BLE001 - any crash of the child counts as a killed mutant
+            rc = 98
+        finally:
+            sys.stdout.flush()
+            os._exit(rc)
+    deadline = t0 + timeout
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        if time.monotonic() > deadline:
+            with _suppress():
+                os.killpg(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            return "timeout", time.monotonic() - t0
+        time.sleep(0.02)
+    dt = time.monotonic() - t0
+    if os.WIFSIGNALED(status):
+        return "killed", dt
+    rc = os.WEXITSTATUS(status)
+    if rc == 0:
+        return "survived", dt
+    if rc == 97:
+        return "skipped", dt
+    if rc == 5:
+        return "error", dt  # no tests collected
+    return "killed", dt
+
+
+class _suppress_import:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: Any) -> bool:
+        return exc[0] is not None and issubclass(exc[0], ImportError)
+
+
+class _suppress:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: Any) -> bool:
+        return exc[0] is not None and issubclass(exc[0], OSError)
+
+
+def run_module(module: str, budget: float, timeout: float | None, max_mutants: int | None, verbose: bool,
+               only: str | None) -> Result:
+    res = Result(module)
+    tests = [t for t in MODULE_TESTS[module]]
+    missing = [t for t in tests if not (ROOT / t.split("::")[0]).exists()]
+    if missing:
+        res.error = f"missing test files {missing}"
+        return res
+    mutants, tree, _ = mutants_of(module)
+    if only:
+        mutants = [m for m in mutants if only in m.qualname]
+    res.mutants = mutants[:max_mutants] if max_mutants else mutants
+    status, res.baseline_s = _run_child(module, None, None, tests, 1e9, verbose)
+    if status != "survived":
+        res.error = f"the unmutated tests do not pass ({status})"
+        return res
+    limit = timeout or max(10.0, 3.0 * res.baseline_s + 5.0)
+    t_end = time.monotonic() + budget
+    for n, m in enumerate(res.mutants):
+        if time.monotonic() > t_end:
+            break
+        m.status, m.seconds = _run_child(module, tree, m, tests, limit, False)
+        if m.status == "survived" and m.key in EQUIVALENT:
+            m.status = "equivalent"
+        if verbose or m.status == "survived":
+            print(f"  [{n + 1}/{len(res.mutants)}] {m.status:9s} {m.seconds:5.1f}s {m.qualname} L{m.lineno}: "
+                  f"{m.desc}   | {m.line_text.strip()[:90]}", flush=True)
+    return res
+
+
+def _counts(r: Result) -> dict[str, Any]:
+    c = {s: sum(m.status == s for m in r.mutants) for s in ("killed", "survived", "timeout", "equivalent",
+                                                           "skipped", "error", "not run")}
+    run = len(r.mutants) - c["not run"] - c["skipped"]
+    good = c["killed"] + c["timeout"] + c["equivalent"]
+    c["mutants"] = len(r.mutants)
+    c["pct"] = 100.0 * good / run if run else float("nan")
+    return c
+
+
+def print_table(results: list[Result]) -> None:
+    head = f"{'module':28s} {'mutants':>7s} {'killed':>6s} {'survived':>8s} {'timeout':>7s} {'equiv':>5s} " \
+           f"{'not run':>7s} {'killed %':>8s}"
+    print(head)
+    print("-" * len(head))
+    for r in results:
+        if r.error:
+            print(f"{r.module:28s} ERROR: {r.error}")
+            continue
+        c = _counts(r)
+        print(f"{r.module:28s} {c['mutants']:7d} {c['killed']:6d} {c['survived']:8d} {c['timeout']:7d} "
+              f"{c['equivalent']:5d} {c['not run'] + c['skipped']:7d} {c['pct']:7.1f}%")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("modules", nargs="*", help="modules (paths as in MODULE_TESTS); default: --all")
+    ap.add_argument("--all", action="store_true", help="every module in MODULE_TESTS")
+    ap.add_argument("--list", action="store_true", help="print modules, their tests and mutant counts, and exit")
+    ap.add_argument("--budget", type=float, default=600.0, help="seconds per module (default 600)")
+    ap.add_argument("--timeout", type=float, default=None,
+                    help="seconds per mutant (default 3x the unmutated run + 5 s, at least 10)")
+    ap.add_argument("--max-mutants", type=int, default=None, help="only the first N mutants of each module")
+    ap.add_argument("--function", default=None, help="only mutants in functions whose qualname contains this")
+    ap.add_argument("--tests", nargs="+", default=None,
+                    help="run these tests instead of the module's MODULE_TESTS entry (e.g. to measure a 'before')")
+    ap.add_argument("--json", type=Path, default=None, help="write every mutant's result here")
+    ap.add_argument("-v", "--verbose", action="store_true", help="every mutant's result, and the baseline's output")
+    a = ap.parse_args(argv)
+    modules = a.modules or (list(MODULE_TESTS) if a.all or a.list else [])
+    unknown = [m for m in modules if m not in MODULE_TESTS]
+    if unknown or not modules:
+        ap.error(f"unknown modules {unknown}; known: {', '.join(MODULE_TESTS)}" if unknown else
+                 "name modules or pass --all / --list")
+    if a.list:
+        for m in modules:
+            print(f"{m:28s} {len(mutants_of(m)[0]):4d} mutants  tests: {' '.join(MODULE_TESTS[m])}")
+        return 0
+    sys.path.insert(0, str(ROOT))
+    os.chdir(ROOT)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _preimport()
+    with _suppress_import():
+        import torch
+
+        torch.set_num_threads(1)
+    if a.tests:
+        for m in modules:
+            MODULE_TESTS[m] = list(a.tests)
+    results = []
+    for m in modules:
+        t0 = time.monotonic()
+        print(f"== {m} (tests: {' '.join(MODULE_TESTS[m])})", flush=True)
+        r = run_module(m, a.budget, a.timeout, a.max_mutants, a.verbose, a.function)
+        print(f"   {time.monotonic() - t0:.0f} s (unmutated tests {r.baseline_s:.1f} s)", flush=True)
+        results.append(r)
+    print()
+    print_table(results)
+    if a.json:
+        a.json.write_text(json.dumps([{"module": r.module, "error": r.error, "baseline_s": r.baseline_s,
+                                       "counts": _counts(r) if not r.error else None,
+                                       "mutants": [{**m.__dict__, "key": m.key} for m in r.mutants]}
+                                      for r in results], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
