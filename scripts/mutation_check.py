@@ -46,11 +46,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # module -> the fast tests that exercise it (pytest node ids relative to the repository root)
 MODULE_TESTS: dict[str, list[str]] = {
-    "rgbt/pixels.py": ["tests/test_properties_pixels.py", "tests/test_mutation_pixels.py"],
-    "rgbt/rig/paper.py": ["tests/test_rig_paper.py", "tests/test_mutation_paper.py"],
+    "rgbt/pixels.py": ["tests/test_properties_pixels.py"],
+    "rgbt/rig/paper.py": ["tests/test_mutation_paper.py", "tests/test_rig_paper.py"],
     "rgbt/export/plan.py": ["tests/test_mutation_export.py", "tests/test_export_plan.py"],
-    "rgbt/export/writer.py": ["tests/test_mutation_export.py", "tests/test_export_writer.py"],
-    "rgbt/export/shard.py": ["tests/test_mutation_export.py", "tests/test_export_resume.py"],
+    "rgbt/export/writer.py": ["tests/test_mutation_export.py"],
+    "rgbt/export/shard.py": ["tests/test_mutation_export.py"],
     "rgbt/rig/extrinsics.py": ["tests/test_rig_extrinsics.py"],
     "rgbt/calibration.py": ["tests/test_properties_calibration.py", "tests/test_calibration.py"],
     "rgbt/board/symmetry.py": ["tests/test_properties_board.py", "tests/test_board_symmetry.py"],
@@ -450,6 +450,7 @@ def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     os.chdir(ROOT)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("RGBT_HYPOTHESIS_PROFILE", "mutation")  # tests/conftest.py: 12 examples per property
     _preimport()
     with _suppress_import():
         import torch

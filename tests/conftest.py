@@ -96,10 +96,15 @@ def flight_b(tmp_path_factory):
 
 # --- property-based tests (hypothesis): one profile for every tests/test_properties_*.py, fast and repeatable
 try:
+    import os
+
     from hypothesis import HealthCheck, settings
 except ImportError:  # hypothesis is in the dev extra; without it only the property tests fail (at import)
     pass
 else:
     settings.register_profile("rgbt", max_examples=40, deadline=None, derandomize=True, print_blob=True,
                               suppress_health_check=[HealthCheck.too_slow])
-    settings.load_profile("rgbt")
+    # scripts/mutation_check.py runs the property tests once per mutant: fewer examples there
+    settings.register_profile("mutation", max_examples=12, deadline=None, derandomize=True,
+                              suppress_health_check=[HealthCheck.too_slow])
+    settings.load_profile(os.environ.get("RGBT_HYPOTHESIS_PROFILE", "rgbt"))
