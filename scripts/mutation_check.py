@@ -70,7 +70,25 @@ SKIP_FUNCTIONS: dict[str, set[str]] = {
 }
 
 # survivors that no test can kill: the mutant computes the same thing (key: ``Mutant.key``)
-EQUIVALENT: dict[str, str] = {}
+_NEG = "numpy's reshape takes any negative size as 'unknown' (reshape(-2, 2) == reshape(-1, 2))"
+_UNIT = ("keys are matched on positions rounded to a fraction of the pitch; any fraction well below 1/2 and well "
+         "above float rounding gives the same lookup")
+_STRICT = "zip(..., strict=True) over two sequences that always have the same length"
+EQUIVALENT: dict[str, str] = {
+    "rgbt/rig/paper.py::hartley_normalization::p = np.asarray(points, dtype=np.float64).reshape(-1, 2)::54::1 -> 2":
+        _NEG,
+    "rgbt/rig/paper.py::_apply::q = np.asarray(p, dtype=np.float64).reshape(-1, 2) @ M[:, :2].T + M[:, 2]::49::1 -> 2":
+        _NEG,
+    "rgbt/board/symmetry.py::symmetry_perms::unit = max(board.square_size_m, board.spacing_m) * 1e-3 or 1e-6::11::"
+    "or -> and": _UNIT + " (1e-6 m)",
+    "rgbt/board/symmetry.py::symmetry_perms::unit = max(board.square_size_m, board.spacing_m) * 1e-3 or 1e-6::63::"
+    "1e-06 -> 2e-06": "the fallback for a zero pitch, which a validated board never has",
+    "rgbt/board/symmetry.py::symmetry_perms::unit = max(board.square_size_m, board.spacing_m) * 1e-3 or 1e-6::55::"
+    "0.001 -> 0.002": _UNIT,
+    "rgbt/board/symmetry.py::symmetry_perms::for k, p in zip(keys, t, strict=True):::40::True -> False": _STRICT,
+    "rgbt/board/symmetry.py::symmetry_perms::lookup = {tuple(np.round((p - c) / unit).astype(np.int64)): int(k) "
+    "for p, k in zip(xy, keys, strict=True)}::104::True -> False": _STRICT,
+}
 
 _CMP_FLIP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
              ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is, ast.In: ast.NotIn, ast.NotIn: ast.In}

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from rgbt.board import Board
 from rgbt.board.layout import grid_xy, hidden_mask, pattern_valid_keys
-from rgbt.board.symmetry import D4, pattern_symmetries
+from rgbt.board.symmetry import D4, pattern_symmetries, symmetry_perms
 
 
 @st.composite
@@ -125,6 +125,8 @@ def test_symmetries_relabel_points_onto_themselves(board, proper_only):
     # as brute force finds. Catches: a reflection among the proper ones, the wrong centre, perm[j] = k instead of
     # perm[k] = j (the inverse, different for 90 degree turns), -1 fill changed, a map dropped or duplicated.
     perms = pattern_symmetries(board, proper_only)
+    assert not any(p.flags.writeable for p in symmetry_perms(board, proper_only))  # the cache is read-only
+    assert all(p.flags.writeable for p in perms)  # copies for the caller
     found = _d4_of_point_set(board, proper_only)
     assert len(perms) == len(found)
     keys = pattern_valid_keys(board)

@@ -114,9 +114,9 @@ def test_plane_homography_composition_in_inverse_distance(rig, d1, d2):
 
     np.testing.assert_allclose(unnormalised(math.inf), A, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(homography_from_extrinsics(K_r, K_t, R, t, None), A / A[2, 2], rtol=1e-12)
-    np.testing.assert_allclose((unnormalised(d1) - A) * d1, B, rtol=1e-6, atol=1e-6 * np.abs(B).max())
-    np.testing.assert_allclose((unnormalised(d1) - A) * d1, (unnormalised(d2) - A) * d2, rtol=1e-6,
-                               atol=1e-6 * np.abs(B).max())
+    tol = 1e-6 * np.abs(B).max() + 1e-12 * np.abs(A).max()  # B = 0 for a zero baseline
+    np.testing.assert_allclose((unnormalised(d1) - A) * d1, B, rtol=1e-6, atol=tol)
+    np.testing.assert_allclose((unnormalised(d1) - A) * d1, (unnormalised(d2) - A) * d2, rtol=1e-6, atol=tol)
 
 
 def _cameras(K_r, K_t, model_t="pinhole-radtan", d_t=None):

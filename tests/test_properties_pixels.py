@@ -28,6 +28,11 @@ from rgbt.pixels import (
     radial_limit,
 )
 
+def _close(a, b, rtol=0.0, atol=1e-12):
+    """numpy's assert_allclose on tensors (torch.testing.assert_close costs 0.15 s a call here)."""
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=rtol, atol=atol)
+
+
 sizes = st.tuples(st.integers(2, 4000), st.integers(2, 4000))
 
 
@@ -44,11 +49,11 @@ def test_pixels_to_grid_is_kornias_align_corners_convention(size, fr):
     g = pixels_to_grid(uv, size)
     w, h = size
     ref = normalize_pixel_coordinates(uv, h, w)
-    torch.testing.assert_close(g, ref, rtol=0, atol=1e-12)
-    torch.testing.assert_close(denormalize_pixel_coordinates(g, h, w), uv, rtol=0, atol=1e-9)  # round trip
+    _close(g, ref, rtol=0, atol=1e-12)
+    _close(denormalize_pixel_coordinates(g, h, w), uv, rtol=0, atol=1e-9)  # round trip
     # centres of the first and last pixel are the grid's -1 and +1
     ends = pixels_to_grid(torch.tensor([[0.0, 0.0], [w - 1.0, h - 1.0]], dtype=torch.float64), size)
-    torch.testing.assert_close(ends, torch.tensor([[-1.0, -1.0], [1.0, 1.0]], dtype=torch.float64))
+    _close(ends, torch.tensor([[-1.0, -1.0], [1.0, 1.0]], dtype=torch.float64))
 
 
 @given(st.integers(2, 40), st.integers(2, 40), st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1)), min_size=1,
@@ -60,7 +65,7 @@ def test_grid_sample_reads_the_pixel_it_was_given(w, h, fr):
     img = torch.stack([uu, vv])[None]  # (1, 2, h, w)
     uv = _uv((w, h), np.asarray(fr))
     out = F.grid_sample(img, pixels_to_grid(uv, (w, h))[None, None], mode="bilinear", align_corners=True)
-    torch.testing.assert_close(out[0, :, 0].T, uv, rtol=0, atol=1e-9)
+    _close(out[0, :, 0].T, uv, rtol=0, atol=1e-9)
 
 
 @given(st.integers(1, 6), st.integers(3, 12), st.integers(3, 12),
@@ -82,7 +87,7 @@ def test_reduced_input_reads_the_full_resolution_pixel(s, wr, hr, fr, fast):
                       torch.device("cpu"), torch.float64)
     assert bool(inside.all())
     out = F.grid_sample(small, grid, mode="bilinear", align_corners=True)
-    torch.testing.assert_close(out[0, :, 0].T, pts, rtol=0, atol=1e-9)
+    _close(out[0, :, 0].T, pts, rtol=0, atol=1e-9)
 
 
 @given(st.integers(2, 300), st.integers(2, 300), st.floats(0.05, 1.0), st.floats(0.05, 1.0),
@@ -95,7 +100,7 @@ def test_fused_grid_matches_grid_from_map(w, h, sx, sy, fr):
     ok = torch.ones(pts.shape[:2], dtype=torch.bool)
     g1, in1 = grid_from_map(pts, ok, (w, h), (sx, sy), torch.device("cpu"), torch.float64)
     g2, in2 = grid_from_map_fast(pts, ok, (w, h), (sx, sy), torch.device("cpu"), torch.float64)
-    torch.testing.assert_close(g1, g2, rtol=0, atol=1e-12)
+    _close(g1, g2, rtol=0, atol=1e-12)
     uv_in = (pts + 0.5) * torch.tensor([sx, sy], dtype=torch.float64) - 0.5
     margin = torch.minimum(torch.minimum(uv_in[..., 0], w - 1 - uv_in[..., 0]),
                            torch.minimum(uv_in[..., 1], h - 1 - uv_in[..., 1]))
