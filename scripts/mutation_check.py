@@ -79,6 +79,8 @@ EQUIVALENT: dict[str, str] = {
         _NEG,
     "rgbt/rig/paper.py::_apply::q = np.asarray(p, dtype=np.float64).reshape(-1, 2) @ M[:, :2].T + M[:, 2]::49::1 -> 2":
         _NEG,
+    "rgbt/export/writer.py::_atomic_write::atomic_write_bytes(path, data, fsync=True, tmp=_tmp_name(path))::44::"
+    "True -> False": "fsync only matters when the machine loses power before the data reach the disk",
     "rgbt/board/symmetry.py::symmetry_perms::unit = max(board.square_size_m, board.spacing_m) * 1e-3 or 1e-6::11::"
     "or -> and": _UNIT + " (1e-6 m)",
     "rgbt/board/symmetry.py::symmetry_perms::unit = max(board.square_size_m, board.spacing_m) * 1e-3 or 1e-6::63::"
@@ -305,8 +307,11 @@ def _target(mod: Any, qualname: str) -> Any:
 
 # --- running ---------------------------------------------------------------------------------------------------
 def _preimport() -> None:
-    for name in ("numpy", "torch", "kornia", "cv2", "pytest", "rgbt", "rgbt.warp", "rgbt.synthetic",
-                 "rgbt.export", "rgbt.rig", "rgbt.intrinsics", "rgbt.detect"):
+    # hypothesis too: pytest rewrites the asserts of every module of a plugin's distribution on import (10+ s
+    # under load, every run); imported here once, it is not rewritten (its own asserts are not tests)
+    for name in ("numpy", "torch", "kornia", "cv2", "pytest", "hypothesis", "hypothesis.strategies",
+                 "hypothesis.extra.numpy", "rgbt", "rgbt.warp", "rgbt.synthetic", "rgbt.export", "rgbt.rig",
+                 "rgbt.intrinsics", "rgbt.detect", "rgbt.sidecar"):
         try:
             importlib.import_module(name)
         except Exception:  # noqa: BLE001 - an optional package missing only costs import time later
@@ -341,8 +346,12 @@ def _run_child(module: str, tree: ast.Module | None, m: Mutant | None, tests: li
                 target.__code__ = code
             import pytest
 
-            rc = int(pytest.main([*tests, "-x", "-q", "-p", "no:cacheprovider", "--no-header", "-W",
-                                  "ignore::pytest.PytestUnraisableExceptionWarning"]))
+            # no plugin autoload (2 s a run), no assert rewriting (compiles every test module again), no
+            # unraisable-exception plugin (a gc.collect of the whole torch heap, 4 s): ~0.5 s of overhead
+            os.environ["PYTEST_DISABLE_PLUGIN_AUTOLOAD"] = "1"
+            rc = int(pytest.main([*tests, "-x", "-q", "-p", "no:cacheprovider", "-p", "no:unraisableexception",
+                                  "-p", "no:threadexception", "--assert=plain", "--no-header",
+                                  "-W", "ignore::pytest.PytestAssertRewriteWarning"]))
         except BaseException:  # noqa: BLE001 - any crash of the child counts as a killed mutant
             rc = 98
         finally:

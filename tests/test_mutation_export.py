@@ -40,8 +40,9 @@ def test_shards_of_job_partition_the_shards():
             assert all(k % n == j for j, ks in enumerate(jobs) for k in ks)
     assert shards_of_job(5) == [0, 1, 2, 3, 4]
     assert shards_of_job(10, 4, 3) == [3, 7]
-    for bad in ((5, 0, 0), (5, 2, 2), (5, 2, -1), (5, -1, 0)):
-        with pytest.raises(ExportError):
+    for bad, what in (((5, 0, 0), "num_shards must be >= 1"), ((5, 2, 2), r"shard_index must be in 0\.\.1"),
+                      ((5, 2, -1), "shard_index"), ((5, -1, 0), "num_shards")):
+        with pytest.raises(ExportError, match=what):
             shards_of_job(*bad)
 
 

@@ -1,0 +1,89 @@
+"""Exact cases of rgbt.pixels the property tests leave out (error paths, 12/14-coefficient lenses, the rational
+model's denominator): written to kill mutants scripts/mutation_check.py plants in rgbt/pixels.py."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from rgbt.calibration import CameraModel
+from rgbt.errors import CalibrationError, WarpInputError
+from rgbt.pixels import _integer_reduction, distort_pixels, input_scale, radial_limit
+
+K = np.array([[500.0, 0, 319.5], [0, 510.0, 255.5], [0, 0, 1]])
+
+
+@pytest.mark.parametrize("d", [[0.1, -0.05, 0.001, -0.002, 0.01, 0.02, -0.01, 0.005, 0.001, -0.002, 0.003, 0.001],
+                               [0.1, -0.05, 0.001, -0.002, 0.01, 0.02, -0.01, 0.005, 0.001, -0.002, 0.003, 0.001,
+                                0.0, 0.0]])
+def test_distort_pixels_thin_prism_matches_opencv(d):
+    cam = CameraModel((640, 512), K, np.asarray(d), model="pinhole-rational")
+    und = np.array([[10.0, 20.0], [319.5, 255.5], [600.0, 480.0], [100.0, 400.0]])
+    got = distort_pixels(torch.as_tensor(und), cam).numpy()
+    np.testing.assert_allclose(got, cam.distort_points(und), rtol=0, atol=1e-6)
+    f32 = distort_pixels(torch.as_tensor(und, dtype=torch.float32), cam)
+    assert f32.dtype == torch.float32 and f32.shape == (4, 2)
+
+
+def test_distort_pixels_refusals():
+    cam = CameraModel((640, 512), K, np.zeros(5))
+    with pytest.raises(ValueError, match=r"\(\*, N, 2\)"):
+        distort_pixels(torch.zeros(4, 3), cam)
+    big = CameraModel((640, 512), K, np.full(15, 1e-3), model="pinhole-rational")
+    with pytest.raises(CalibrationError, match="15 distortion coefficients; at most 14"):
+        distort_pixels(torch.zeros(4, 2), big)
+    # a batch (*, N, 2) keeps its shape
+    assert distort_pixels(torch.zeros(3, 4, 2, dtype=torch.float64), cam).shape == (3, 4, 2)
+
+
+def test_radial_limit_rational_denominator():
+    # den = 1 + k4 r^2 reaches 0 at r = sqrt(-1 / k4) = 2 before the numerator turns: the limit is there
+    cam = CameraModel((640, 512), K, np.array([0, 0, 0, 0, 0, -0.25, 0, 0]), model="pinhole-rational")
+    assert radial_limit(cam, 3.0) == pytest.approx(2.0, abs=3.0 * 1.05 / 20000 * 2)
+    assert radial_limit(cam, 1.0) == math.inf
+    # k5 and k6 on their own: den = 1 + k5 r^4 -> 0 at r = (-1 / k5)^(1/4); 1 + k6 r^6 likewise
+    cam5 = CameraModel((640, 512), K, np.array([0, 0, 0, 0, 0, 0, -1 / 16, 0]), model="pinhole-rational")
+    assert radial_limit(cam5, 3.0) == pytest.approx(2.0, abs=3e-4)
+    cam6 = CameraModel((640, 512), K, np.array([0, 0, 0, 0, 0, 0, 0, -1 / 64]), model="pinhole-rational")
+    assert radial_limit(cam6, 3.0) == pytest.approx(2.0, abs=3e-4)
+    # k2 and k3 of the numerator: r (1 + k2 r^4) turns at r = (-1 / (5 k2))^(1/4)
+    cam2 = CameraModel((640, 512), K, np.array([0, -0.0125, 0, 0, 0]))
+    assert radial_limit(cam2, 3.0) == pytest.approx(2.0, abs=3e-4)
+    cam3 = CameraModel((640, 512), K, np.array([0, 0, 0, 0, -1 / 448]))  # r (1 + k3 r^6): (-1 / (7 k3))^(1/6)
+    assert radial_limit(cam3, 3.0) == pytest.approx(2.0, abs=3e-4)
+    # the fisheye's k2..k4: theta (1 + k2 theta^4) turns at (-1 / (5 k2))^(1/4) = 1 rad
+    fe = CameraModel((640, 512), K, np.array([0, -0.2, 0, 0]), model="fisheye")
+    assert radial_limit(fe, math.tan(1.3)) == pytest.approx(math.tan(1.0), rel=1e-3)
+    fe3 = CameraModel((640, 512), K, np.array([0, 0, -1 / 7, 0]), model="fisheye")
+    assert radial_limit(fe3, math.tan(1.3)) == pytest.approx(math.tan(1.0), rel=1e-3)
+    fe4 = CameraModel((640, 512), K, np.array([0, 0, 0, -1 / 9]), model="fisheye")
+    assert radial_limit(fe4, math.tan(1.3)) == pytest.approx(math.tan(1.0), rel=1e-3)
+    # a tiny needed radius still searches up to 1e-3
+    assert radial_limit(CameraModel((640, 512), K, np.zeros(5)), 0.0) == math.inf
+
+
+def test_input_scale_refusals_and_exact_cases():
+    assert input_scale((640, 512), (640, 512)) == (1.0, 1.0)
+    assert input_scale((320, 256), (640, 512)) == (0.5, 0.5)
+    assert input_scale((214, 171), (641, 512), reduced_only=True) == (1 / 3, 1 / 3)  # ceil(641 / 3) = 214
+    sx, sy = input_scale((1, 1), (640, 512))
+    assert (sx, sy) == (1 / 640, 1 / 512) or (sx, sy) == (1 / 640, 1 / 640)
+    with pytest.raises(WarpInputError, match="aspect ratio"):
+        input_scale((512, 640), (640, 512))
+    with pytest.raises(WarpInputError, match="neither that size nor an exact reduction.*1/2: 320x256"):
+        input_scale((300, 240), (640, 512), reduced_only=True)
+    assert input_scale((300, 240), (640, 512)) == (300 / 640, 240 / 512)
+    assert input_scale((646, 516), (640, 512)) == (646 / 640, 516 / 512)  # enlarged: its ratio, within 1 %
+    with pytest.raises(WarpInputError):
+        input_scale((1280, 1024), (640, 512), reduced_only=True)  # enlarged
+    assert input_scale((5, 5), (640, 512), 2) == (2.0, 2.0) and isinstance(input_scale((5, 5), (640, 512), 2)[0],
+                                                                          float)
+    assert input_scale((0, 0), (640, 512), 0.5) == (0.5, 0.5)
+    assert _integer_reduction((0, 5), (640, 512)) is None and _integer_reduction((641, 512), (640, 512)) is None
+    assert _integer_reduction((640, 513), (640, 512)) is None
+    assert _integer_reduction((640, 512), (640, 512)) == 1
+    assert _integer_reduction((1, 1), (640, 512)) == 321  # the first s with 640 // s = 512 // s = 1
+    assert _integer_reduction((213, 170), (641, 512)) == 3  # floor on both axes
