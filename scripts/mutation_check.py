@@ -79,8 +79,14 @@ EQUIVALENT: dict[str, str] = {
         _NEG,
     "rgbt/rig/paper.py::_apply::q = np.asarray(p, dtype=np.float64).reshape(-1, 2) @ M[:, :2].T + M[:, 2]::49::1 -> 2":
         _NEG,
-    "rgbt/export/writer.py::_atomic_write::atomic_write_bytes(path, data, fsync=True, tmp=_tmp_name(path))::44::"
+    "rgbt/export/writer.py::_atomic_write::atomic_write_bytes(path, data, fsync=True, tmp=_tmp_name(path))::41::"
     "True -> False": "fsync only matters when the machine loses power before the data reach the disk",
+    "rgbt/export/writer.py::_ShardWriter.__init__::self.tmp.unlink(missing_ok=True)::39::True -> False":
+        "the temporary file was created by open() just before, so it is there to unlink",
+    "rgbt/export/writer.py::_locked::if fcntl is not None:::15::is not -> is (#0)":
+        "closing the file (end of the with block) releases the flock anyway",
+    "rgbt/export/plan.py::_plan_of::\"total_shards\": max(1, math.ceil(n / samples_per_shard)) if n else 0,::28::"
+    "1 -> 0": "only reached with n >= 1 inputs, where ceil(n / samples_per_shard) >= 1 already",
     "rgbt/board/symmetry.py::symmetry_perms::unit = max(board.square_size_m, board.spacing_m) * 1e-3 or 1e-6::11::"
     "or -> and": _UNIT + " (1e-6 m)",
     "rgbt/board/symmetry.py::symmetry_perms::unit = max(board.square_size_m, board.spacing_m) * 1e-3 or 1e-6::63::"
@@ -451,6 +457,16 @@ def print_table(results: list[Result]) -> None:
               f"{c['equivalent']:5d} {c['not run'] + c['skipped']:7d} {c['pct']:7.1f}%")
 
 
+def _load_result(d: dict[str, Any]) -> Result:
+    r = Result(d["module"], baseline_s=d["baseline_s"], error=d["error"])
+    for m in d["mutants"]:
+        mu = Mutant(**{k: v for k, v in m.items() if k != "key"})
+        if mu.status == "survived" and mu.key in EQUIVALENT:
+            mu.status = "equivalent"
+        r.mutants.append(mu)
+    return r
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("modules", nargs="*", help="modules (paths as in MODULE_TESTS); default: --all")
@@ -464,8 +480,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tests", nargs="+", default=None,
                     help="run these tests instead of the module's MODULE_TESTS entry (e.g. to measure a 'before')")
     ap.add_argument("--json", type=Path, default=None, help="write every mutant's result here")
+    ap.add_argument("--report", type=Path, nargs="+", default=None,
+                    help="print the table of earlier --json files (EQUIVALENT applied again) and exit")
     ap.add_argument("-v", "--verbose", action="store_true", help="every mutant's result, and the baseline's output")
     a = ap.parse_args(argv)
+    if a.report:
+        print_table([_load_result(r) for f in a.report for r in json.loads(f.read_text())])
+        return 0
     modules = a.modules or (list(MODULE_TESTS) if a.all or a.list else [])
     unknown = [m for m in modules if m not in MODULE_TESTS]
     if unknown or not modules:

@@ -152,17 +152,21 @@ def test_atomic_write_and_lock(tmp_path):
     p = tmp_path / "index" / "shard-000001.json"
     _atomic_write(p, b"{}")
     assert p.read_bytes() == b"{}" and [f.name for f in p.parent.iterdir()] == ["shard-000001.json"]
-    with _locked(tmp_path / "sub" / ".lock"):
-        assert (tmp_path / "sub" / ".lock").exists()
-        fd = os.open(tmp_path / "sub" / ".lock", os.O_RDONLY)
+    lock = tmp_path / "a" / "b" / ".lock"
+    with _locked(lock):  # makes its folders
+        assert lock.exists()
+        fd = os.open(lock, os.O_RDONLY)
         import fcntl
 
         with pytest.raises(BlockingIOError):  # held: a second, non-blocking lock is refused
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         os.close(fd)
-    fd = os.open(tmp_path / "sub" / ".lock", os.O_RDONLY)
+    fd = os.open(lock, os.O_RDONLY)
     fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # released after the block
+    fcntl.flock(fd, fcntl.LOCK_UN)
     os.close(fd)
+    with _locked(lock):  # again: the folders are there already
+        pass
 
 
 def _samples(n, bad=()):

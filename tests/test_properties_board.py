@@ -144,3 +144,14 @@ def test_symmetries_relabel_points_onto_themselves(board, proper_only):
     for p in perms:
         for q in perms:
             assert tuple(p[q[keys]]) in as_sets  # closed under composition
+
+
+def test_hidden_keys_have_no_image():
+    # An example the property may not draw in few examples: the coded chessboard's hidden corners map to -1
+    # under every symmetry (catches a changed fill value), the others onto valid keys.
+    board = Board(rows=9, cols=11, type="chessboard", square_size_m=0.0505, hidden_squares=(3, 4, 4, 4))
+    hidden = np.flatnonzero(hidden_mask(board))
+    assert len(hidden) == 25
+    for perm in pattern_symmetries(board, proper_only=False):
+        assert np.all(perm[hidden] == -1)
+        assert set(perm[pattern_valid_keys(board)]) == set(pattern_valid_keys(board))
