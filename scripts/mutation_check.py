@@ -488,7 +488,7 @@ def main(argv: list[str] | None = None) -> int:
         print_table([_load_result(r) for f in a.report for r in json.loads(f.read_text())])
         return 0
     modules = a.modules or (list(MODULE_TESTS) if a.all or a.list else [])
-    unknown = [m for m in modules if m not in MODULE_TESTS]
+    unknown = [m for m in modules if m not in MODULE_TESTS and not (a.tests and (ROOT / m).is_file())]
     if unknown or not modules:
         ap.error(f"unknown modules {unknown}; known: {', '.join(MODULE_TESTS)}" if unknown else
                  "name modules or pass --all / --list")

@@ -22,3 +22,16 @@ def test_mutation_check_lists_modules_and_existing_tests():
     assert {"rgbt/pixels.py", "rgbt/rig/paper.py", "rgbt/rig/extrinsics.py", "rgbt/export/writer.py",
             "rgbt/export/shard.py", "rgbt/warp.py", "rgbt/intrinsics/fit.py", "rgbt/detect/refine.py"} <= \
         {r[0] for r in rows}
+
+
+def test_equivalent_mutants_name_existing_mutants():
+    # the list of mutants shown equivalent must not rot: each key still names a mutant the script generates
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import mutation_check as mc
+    finally:
+        sys.path.pop(0)
+    modules = {k.split("::")[0] for k in mc.EQUIVALENT}
+    keys = {m.key for mod in modules for m in mc.mutants_of(mod)[0]}
+    assert set(mc.EQUIVALENT) <= keys, sorted(set(mc.EQUIVALENT) - keys)
+    assert all(reason for reason in mc.EQUIVALENT.values())
