@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # module -> the fast tests that exercise it (pytest node ids relative to the repository root)
 MODULE_TESTS: dict[str, list[str]] = {
-    "rgbt/pixels.py": ["tests/test_properties_pixels.py"],
+    "rgbt/pixels.py": ["tests/test_mutation_pixels.py", "tests/test_properties_pixels.py"],
     "rgbt/rig/paper.py": ["tests/test_mutation_paper.py", "tests/test_rig_paper.py"],
     "rgbt/export/plan.py": ["tests/test_mutation_export.py", "tests/test_export_plan.py"],
     "rgbt/export/writer.py": ["tests/test_mutation_export.py"],
@@ -404,7 +404,7 @@ class _suppress:
 
 
 def run_module(module: str, budget: float, timeout: float | None, max_mutants: int | None, verbose: bool,
-               only: str | None) -> Result:
+               only: str | None, keys: set[str] | None = None) -> Result:
     res = Result(module)
     tests = [t for t in MODULE_TESTS[module]]
     missing = [t for t in tests if not (ROOT / t.split("::")[0]).exists()]
@@ -414,6 +414,8 @@ def run_module(module: str, budget: float, timeout: float | None, max_mutants: i
     mutants, tree, _ = mutants_of(module)
     if only:
         mutants = [m for m in mutants if only in m.qualname]
+    if keys is not None:
+        mutants = [m for m in mutants if m.key in keys]
     res.mutants = mutants[:max_mutants] if max_mutants else mutants
     status, res.baseline_s = _run_child(module, None, None, tests, 1e9, verbose)
     if status != "survived":
@@ -480,6 +482,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tests", nargs="+", default=None,
                     help="run these tests instead of the module's MODULE_TESTS entry (e.g. to measure a 'before')")
     ap.add_argument("--json", type=Path, default=None, help="write every mutant's result here")
+    ap.add_argument("--rerun", type=Path, default=None,
+                    help="only the mutants that survived in this earlier --json file (after adding tests)")
     ap.add_argument("--report", type=Path, nargs="+", default=None,
                     help="print the table of earlier --json files (EQUIVALENT applied again) and exit")
     ap.add_argument("-v", "--verbose", action="store_true", help="every mutant's result, and the baseline's output")
@@ -512,7 +516,11 @@ def main(argv: list[str] | None = None) -> int:
     for m in modules:
         t0 = time.monotonic()
         print(f"== {m} (tests: {' '.join(MODULE_TESTS[m])})", flush=True)
-        r = run_module(m, a.budget, a.timeout, a.max_mutants, a.verbose, a.function)
+        keys = None
+        if a.rerun:
+            keys = {mu["key"] for r0 in json.loads(a.rerun.read_text()) if r0["module"] == m
+                    for mu in r0["mutants"] if mu["status"] == "survived"}
+        r = run_module(m, a.budget, a.timeout, a.max_mutants, a.verbose, a.function, keys)
         print(f"   {time.monotonic() - t0:.0f} s (unmutated tests {r.baseline_s:.1f} s)", flush=True)
         results.append(r)
     print()
