@@ -98,13 +98,14 @@ def flight_b(tmp_path_factory):
 try:
     import os
 
-    from hypothesis import HealthCheck, settings
+    from hypothesis import HealthCheck, Phase, settings
 except ImportError:  # hypothesis is in the dev extra; without it only the property tests fail (at import)
     pass
 else:
     settings.register_profile("rgbt", max_examples=40, deadline=None, derandomize=True, print_blob=True,
                               suppress_health_check=[HealthCheck.too_slow])
     # scripts/mutation_check.py runs the property tests once per mutant: fewer examples there
-    settings.register_profile("mutation", max_examples=12, deadline=None, derandomize=True,
-                              suppress_health_check=[HealthCheck.too_slow])
+    # (and no shrinking: a mutant only needs a failing example, not the smallest one)
+    settings.register_profile("mutation", max_examples=12, deadline=None, derandomize=True, database=None,
+                              phases=[Phase.explicit, Phase.generate], suppress_health_check=[HealthCheck.too_slow])
     settings.load_profile(os.environ.get("RGBT_HYPOTHESIS_PROFILE", "rgbt"))

@@ -11,7 +11,7 @@ import torch
 
 from rgbt.calibration import CameraModel
 from rgbt.errors import CalibrationError, WarpInputError
-from rgbt.pixels import _integer_reduction, distort_pixels, input_scale, radial_limit
+from rgbt.pixels import _integer_reduction, distort_pixels, input_scale, pixels_to_grid, radial_limit
 
 K = np.array([[500.0, 0, 319.5], [0, 510.0, 255.5], [0, 0, 1]])
 
@@ -65,6 +65,14 @@ def test_radial_limit_rational_denominator():
     assert radial_limit(CameraModel((640, 512), K, np.zeros(5)), 0.0) == math.inf
 
 
+def test_pixels_to_grid_one_pixel_wide():
+    # a 1-pixel-wide image: its one pixel centre is -1 (no division by zero)
+    g = pixels_to_grid(torch.tensor([[0.0, 0.0], [0.0, 3.0]], dtype=torch.float64), (1, 4))
+    np.testing.assert_allclose(g.numpy(), [[-1.0, -1.0], [-1.0, 1.0]])
+    g = pixels_to_grid(torch.tensor([[2.0, 0.0]], dtype=torch.float64), (3, 1))
+    np.testing.assert_allclose(g.numpy(), [[1.0, -1.0]])
+
+
 def test_input_scale_refusals_and_exact_cases():
     assert input_scale((640, 512), (640, 512)) == (1.0, 1.0)
     assert input_scale((320, 256), (640, 512)) == (0.5, 0.5)
@@ -82,7 +90,9 @@ def test_input_scale_refusals_and_exact_cases():
     assert input_scale((5, 5), (640, 512), 2) == (2.0, 2.0) and isinstance(input_scale((5, 5), (640, 512), 2)[0],
                                                                           float)
     assert input_scale((0, 0), (640, 512), 0.5) == (0.5, 0.5)
-    assert _integer_reduction((0, 5), (640, 512)) is None and _integer_reduction((641, 512), (640, 512)) is None
+    assert _integer_reduction((0, 5), (640, 512)) is None and _integer_reduction((0, 1), (640, 512)) is None
+    assert _integer_reduction((1, 0), (640, 512)) is None and _integer_reduction((5, 513), (640, 512)) is None
+    assert _integer_reduction((641, 512), (640, 512)) is None
     assert _integer_reduction((640, 513), (640, 512)) is None
     assert _integer_reduction((640, 512), (640, 512)) == 1
     assert _integer_reduction((1, 1), (640, 512)) == 321  # the first s with 640 // s = 512 // s = 1
