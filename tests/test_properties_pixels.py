@@ -28,6 +28,7 @@ from rgbt.pixels import (
     radial_limit,
 )
 
+
 def _close(a, b, rtol=0.0, atol=1e-12):
     """numpy's assert_allclose on tensors (torch.testing.assert_close costs 0.15 s a call here)."""
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=rtol, atol=atol)
