@@ -74,11 +74,24 @@ _NEG = "numpy's reshape takes any negative size as 'unknown' (reshape(-2, 2) == 
 _UNIT = ("keys are matched on positions rounded to a fraction of the pitch; any fraction well below 1/2 and well "
          "above float rounding gives the same lookup")
 _STRICT = "zip(..., strict=True) over two sequences that always have the same length"
+# not strictly equivalent but unreachable: the fallback for a degenerate H~ (H~[2, 2] within 1e-12 of 0) never runs,
+# since per-pair centring maps each pair's centroid to the other's, so H~[2, 2] is about 1
+_H22 = "unreachable: the degenerate-H~ fallback (H~[2, 2] ~ 0) cannot occur after per-pair centring"
 EQUIVALENT: dict[str, str] = {
     "rgbt/rig/paper.py::hartley_normalization::p = np.asarray(points, dtype=np.float64).reshape(-1, 2)::54::1 -> 2":
         _NEG,
     "rgbt/rig/paper.py::_apply::q = np.asarray(p, dtype=np.float64).reshape(-1, 2) @ M[:, :2].T + M[:, 2]::49::1 -> 2":
         _NEG,
+    "rgbt/rig/paper.py::homography_paper::nz = (S_r != 0) & (S_t != 0)::13::& -> |":
+        "S_r and S_t are both diag(s, s, 1) with s > 0: the same entries are non-zero, so & and | agree",
+    "rgbt/rig/paper.py::homography_paper::H_t = H_t / H_t[2, 2] if abs(H_t[2, 2]) > 1e-12 else H_t / "
+    "np.linalg.norm(H_t)::29::> -> >= (#0)": _H22,
+    "rgbt/rig/paper.py::homography_paper::H_t = H_t / H_t[2, 2] if abs(H_t[2, 2]) > 1e-12 else H_t / "
+    "np.linalg.norm(H_t)::57::/ -> *": _H22,
+    "rgbt/rig/paper.py::homography_paper::H_t = H_t / H_t[2, 2] if abs(H_t[2, 2]) > 1e-12 else H_t / "
+    "np.linalg.norm(H_t)::46::1e-12 -> 2e-12": _H22,
+    "rgbt/rig/paper.py::homography_paper::for T_r, S_r, T_t, S_t in zip(Ts_r, Ss_r, Ts_t, Ss_t, strict=True):::65::"
+    "True -> False": _STRICT,
     "rgbt/export/writer.py::_atomic_write::atomic_write_bytes(path, data, fsync=True, tmp=_tmp_name(path))::41::"
     "True -> False": "fsync only matters when the machine loses power before the data reach the disk",
     "rgbt/export/writer.py::_ShardWriter.__init__::self.tmp.unlink(missing_ok=True)::39::True -> False":

@@ -97,3 +97,13 @@ def test_input_scale_refusals_and_exact_cases():
     assert _integer_reduction((640, 512), (640, 512)) == 1
     assert _integer_reduction((1, 1), (640, 512)) == 321  # the first s with 640 // s = 512 // s = 1
     assert _integer_reduction((213, 170), (641, 512)) == 3  # floor on both axes
+
+
+def test_integer_reduction_is_the_first_exact_factor():
+    # exhaustive on small sizes: the smallest s >= 1 with w in {floor, ceil}(W / s) and h likewise, else None
+    for W, H in ((7, 5), (12, 9), (31, 17)):
+        for w in range(0, W + 2):
+            for h in range(0, H + 2):
+                ok = [s for s in range(1, W + 2) if w in (W // s, -(-W // s)) and h in (H // s, -(-H // s))]
+                want = ok[0] if ok and 1 <= w <= W and 1 <= h <= H else None
+                assert _integer_reduction((w, h), (W, H)) == want, (w, h, W, H)
