@@ -69,3 +69,27 @@ def test_bad_inputs(solved):
         solve_extrinsics([few], rig.rgb, rig.thermal, rig.board)
     r = solve_extrinsics([few, *pairs[:3]], rig.rgb, rig.thermal, rig.board, method="joint")
     assert list(r.skipped) == ["few"] and r.inliers == [q.name for q in pairs[:3]]
+
+
+def test_mixed_and_rational_lens_models():
+    # a fisheye thermal lens beside a pinhole RGB: stereoCalibrate cannot mix them (the candidate says so), the
+    # joint solver can; a rational thermal model goes through stereoCalibrate with CALIB_RATIONAL_MODEL.
+    # (Two fisheye cameras are not tested: cv2.fisheye.stereoCalibrate raises in OpenCV 5.1, see the report.)
+    from rgbt.calibration import CameraModel
+    from rgbt.synthetic import SyntheticRig
+
+    base = make_rig(seed=2)
+    th = CameraModel(base.thermal.image_size, base.thermal.K, [-0.05, 0.01, 0.0, 0.0], model="fisheye")
+    rig = SyntheticRig(base.rgb, th, base.R, base.t, board=base.board)
+    pairs = board_pairs(rig, 4, seed=7)
+    with pytest.raises(RigError, match="no extrinsics solver could run"):
+        solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board, method="stereo")
+    r = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board)
+    assert r.method == "joint" and r.candidates["stereo"] == {
+        "available": False, "why": "cv2.stereoCalibrate cannot mix pinhole-radtan and fisheye models"}
+    assert rot_err_deg(r.R, rig.R) < 0.0016 and np.linalg.norm(r.t - rig.t) < 0.08e-3  # measured 0.0011 deg, 0.054 mm
+    d = np.r_[base.thermal.dist_coeffs[:5], 0.01, 0.0, 0.0]
+    rat = CameraModel(base.thermal.image_size, base.thermal.K, d, model="pinhole-rational")
+    rig2 = SyntheticRig(base.rgb, rat, base.R, base.t, board=base.board)
+    s = solve_extrinsics(board_pairs(rig2, 4, seed=7), rig2.rgb, rig2.thermal, rig2.board, method="stereo")
+    assert rot_err_deg(s.R, rig2.R) < 0.0012 and np.linalg.norm(s.t - rig2.t) < 0.09e-3  # measured 0.0008, 0.060 mm
