@@ -41,9 +41,14 @@ def test_distort_pixels_refusals():
 
 def test_radial_limit_rational_denominator():
     # den = 1 + k4 r^2 reaches 0 at r = sqrt(-1 / k4) = 2 before the numerator turns: the limit is there
-    cam = CameraModel((640, 512), K, np.array([0, 0, 0, 0, 0, -0.25, 0, 0]), model="pinhole-rational")
+    # (k1 = 0.1 so that den = 1 + 0.25 r^2, the sign error, would give a map that never turns)
+    cam = CameraModel((640, 512), K, np.array([0.1, 0, 0, 0, 0, -0.25, 0, 0]), model="pinhole-rational")
     assert radial_limit(cam, 3.0) == pytest.approx(2.0, abs=3.0 * 1.05 / 20000 * 2)
     assert radial_limit(cam, 1.0) == math.inf
+    # the search reaches 5 % past the radius needed (a limit 2 % beyond it is found), and at least 1e-3
+    assert radial_limit(cam, 2.0 / 1.02) == pytest.approx(2.0, abs=1e-3)
+    tiny = CameraModel((640, 512), K, np.array([-1 / (3 * 0.0015**2), 0, 0, 0, 0]))  # turns at r = 1.5e-3
+    assert radial_limit(tiny, 0.0) == math.inf and radial_limit(tiny, 0.00145) == pytest.approx(0.0015, rel=1e-3)
     # k5 and k6 on their own: den = 1 + k5 r^4 -> 0 at r = (-1 / k5)^(1/4); 1 + k6 r^6 likewise
     cam5 = CameraModel((640, 512), K, np.array([0, 0, 0, 0, 0, 0, -1 / 16, 0]), model="pinhole-rational")
     assert radial_limit(cam5, 3.0) == pytest.approx(2.0, abs=3e-4)
@@ -81,7 +86,11 @@ def test_input_scale_refusals_and_exact_cases():
     assert (sx, sy) == (1 / 640, 1 / 512) or (sx, sy) == (1 / 640, 1 / 640)
     with pytest.raises(WarpInputError, match="aspect ratio"):
         input_scale((512, 640), (640, 512))
-    with pytest.raises(WarpInputError, match="neither that size nor an exact reduction.*1/2: 320x256"):
+    with pytest.raises(WarpInputError, match="aspect ratio"):
+        input_scale((640, 520), (640, 512))  # 1.5 % taller: refused (the bound is 1 %)
+    assert input_scale((640, 516), (640, 512)) == (1.0, 516 / 512)  # 0.8 %: its plain ratio
+    with pytest.raises(WarpInputError, match=r"neither that size nor an exact reduction of it \(1/2: 320x256, "
+                                             r"1/4: 160x128, 1/8: 80x64, \.\.\.\)"):
         input_scale((300, 240), (640, 512), reduced_only=True)
     assert input_scale((300, 240), (640, 512)) == (300 / 640, 240 / 512)
     assert input_scale((646, 516), (640, 512)) == (646 / 640, 516 / 512)  # enlarged: its ratio, within 1 %
