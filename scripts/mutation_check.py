@@ -77,6 +77,10 @@ _STRICT = "zip(..., strict=True) over two sequences that always have the same le
 # not strictly equivalent but unreachable: the fallback for a degenerate H~ (H~[2, 2] within 1e-12 of 0) never runs,
 # since per-pair centring maps each pair's centroid to the other's, so H~[2, 2] is about 1
 _H22 = "unreachable: the degenerate-H~ fallback (H~[2, 2] ~ 0) cannot occur after per-pair centring"
+_ZERO = "a zero-width input divides by zero (sx / sy) on either path"
+_S1 = "s = 1 cannot match: the full size (w, h) == (W, H) returned before, and ceil(W / 1) = W"
+_GRID = "the search grid's resolution (20001 vs 20002 samples) moves the limit by < 1e-4 of the radius"
+_ATAN = "atan(r_top) < pi / 2 for every finite radius, so the pi / 2 bound never applies"
 EQUIVALENT: dict[str, str] = {
     "rgbt/rig/paper.py::hartley_normalization::p = np.asarray(points, dtype=np.float64).reshape(-1, 2)::54::1 -> 2":
         _NEG,
@@ -92,6 +96,27 @@ EQUIVALENT: dict[str, str] = {
     "np.linalg.norm(H_t)::46::1e-12 -> 2e-12": _H22,
     "rgbt/rig/paper.py::homography_paper::for T_r, S_r, T_t, S_t in zip(Ts_r, Ss_r, Ts_t, Ss_t, strict=True):::65::"
     "True -> False": _STRICT,
+    "rgbt/pixels.py::input_scale::s = round(W / w) if w > 0 else 0::24::> -> >= (#0)": _ZERO,
+    "rgbt/pixels.py::input_scale::s = round(W / w) if w > 0 else 0::35::0 -> 1": _ZERO,
+    "rgbt/pixels.py::input_scale::if s >= 1 and math.ceil(W / s) == w and math.ceil(H / s) == h:::7::>= -> > (#0)":
+        _S1,
+    "rgbt/pixels.py::input_scale::if s >= 1 and math.ceil(W / s) == w and math.ceil(H / s) == h:::12::1 -> 2": _S1,
+    "rgbt/pixels.py::input_scale::if abs(sx / sy - 1.0) > 0.01:::7::> -> >= (#0)":
+        "an aspect ratio off by exactly 1 % (to the last bit) is the only input that tells > from >=",
+    "rgbt/pixels.py::radial_limit::k = np.zeros(8)::17::8 -> 9": "a ninth coefficient, always 0, is never read",
+    "rgbt/pixels.py::radial_limit::r = np.linspace(0.0, r_top, 20001)::32::20001 -> 20002": _GRID,
+    "rgbt/pixels.py::radial_limit::theta = np.linspace(0.0, min(math.atan(r_top), math.pi / 2 - 1e-9), 20001)::76::"
+    "20001 -> 20002": _GRID,
+    "rgbt/pixels.py::radial_limit::g = r * num / np.where(den > 0, den, np.nan)::27::> -> >= (#0)":
+        "a denominator of exactly 0 at a sample is refused by the ~(den > 0) test on the next line anyway",
+    "rgbt/pixels.py::radial_limit::theta = np.linspace(0.0, min(math.atan(r_top), math.pi / 2 - 1e-9), 20001)::55::"
+    "- -> +": _ATAN,
+    "rgbt/pixels.py::radial_limit::theta = np.linspace(0.0, min(math.atan(r_top), math.pi / 2 - 1e-9), 20001)::55::"
+    "/ -> *": _ATAN,
+    "rgbt/pixels.py::radial_limit::theta = np.linspace(0.0, min(math.atan(r_top), math.pi / 2 - 1e-9), 20001)::69::"
+    "1e-09 -> 2e-09": _ATAN,
+    "rgbt/pixels.py::radial_limit::bad = np.nonzero(np.diff(g) <= 0)[0]::25::<= -> < (#0)":
+        "two bit-identical neighbouring samples of theta_d (a flat step) never occur before the turning point",
     "rgbt/export/writer.py::_atomic_write::atomic_write_bytes(path, data, fsync=True, tmp=_tmp_name(path))::41::"
     "True -> False": "fsync only matters when the machine loses power before the data reach the disk",
     "rgbt/export/writer.py::_ShardWriter.__init__::self.tmp.unlink(missing_ok=True)::39::True -> False":

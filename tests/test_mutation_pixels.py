@@ -116,3 +116,15 @@ def test_integer_reduction_is_the_first_exact_factor():
                 ok = [s for s in range(1, W + 2) if w in (W // s, -(-W // s)) and h in (H // s, -(-H // s))]
                 want = ok[0] if ok and 1 <= w <= W and 1 <= h <= H else None
                 assert _integer_reduction((w, h), (W, H)) == want, (w, h, W, H)
+
+
+def test_inside_tolerance_is_a_millionth_of_a_pixel():
+    # both grids count an input pixel up to 1e-6 px past the first / last pixel centre as inside, not 2e-6
+    from rgbt.pixels import grid_from_map, grid_from_map_fast
+
+    pts = torch.tensor([[[-0.5e-6, 0.0], [-1.5e-6, 0.0], [9.0 + 0.5e-6, 4.0], [9.0 + 1.5e-6, 4.0], [0.0, -1.5e-6],
+                         [0.0, 4.0 + 1.5e-6]]], dtype=torch.float64)
+    ok = torch.ones(pts.shape[:2], dtype=torch.bool)
+    for fn in (grid_from_map, grid_from_map_fast):
+        _, inside = fn(pts, ok, (10, 5), (1.0, 1.0), torch.device("cpu"), torch.float64)
+        assert inside.tolist() == [[True, False, True, False, False, False]], fn.__name__
