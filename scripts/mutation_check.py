@@ -526,8 +526,17 @@ def main(argv: list[str] | None = None) -> int:
                     help="print the table of earlier --json files (EQUIVALENT applied again) and exit")
     ap.add_argument("-v", "--verbose", action="store_true", help="every mutant's result, and the baseline's output")
     a = ap.parse_args(argv)
-    if a.report:
-        print_table([_load_result(r) for f in a.report for r in json.loads(f.read_text())])
+    if a.report:  # a later file's results for the same mutants (a --rerun) replace the earlier ones
+        merged: dict[str, Result] = {}
+        for f in a.report:
+            for d in json.loads(f.read_text()):
+                r = _load_result(d)
+                if r.module in merged and not r.error:
+                    by_key = {m.key: m for m in r.mutants}
+                    merged[r.module].mutants = [by_key.get(m.key, m) for m in merged[r.module].mutants]
+                else:
+                    merged[r.module] = r
+        print_table(list(merged.values()))
         return 0
     modules = a.modules or (list(MODULE_TESTS) if a.all or a.list else [])
     unknown = [m for m in modules if m not in MODULE_TESTS and not (a.tests and (ROOT / m).is_file())]

@@ -33,7 +33,7 @@ def test_joint_and_stereo_recover_the_rig(solved):
     c = j.candidates["joint"]
     # measured: fit RMS 0.213 px (RGB) and 0.141 px (thermal): about the 0.25 px noise of each camera
     assert 0.15 < c["fit_rms_rgb_px"] < 0.3 and 0.1 < c["fit_rms_thermal_px"] < 0.2
-    assert 1 <= c["iterations"] <= 20
+    assert 1 <= c["iterations"] <= 4  # measured 3 (a wrong Jacobian takes more, or stops early)
     assert c["check_on"] == "fitted pairs" and 0.1 < c["check_rms_px"] < 0.2  # measured 0.1416
     assert not j.rejected and j.inliers == [p.name for p in pairs] and not j.skipped
     # every pair's prediction error and its distance to the board centre (by hand from the true pose)
