@@ -81,6 +81,8 @@ _ZERO = "a zero-width input divides by zero (sx / sy) on either path"
 _S1 = "s = 1 cannot match: the full size (w, h) == (W, H) returned before, and ceil(W / 1) = W"
 _GRID = "the search grid's resolution (20001 vs 20002 samples) moves the limit by < 1e-4 of the radius"
 _ATAN = "atan(r_top) < pi / 2 for every finite radius, so the pi / 2 bound never applies"
+_EDGE = ("the inside test's bounds already carry a 1e-6 px tolerance: only a point exactly on it (to the last bit) "
+         "tells >= from >")
 EQUIVALENT: dict[str, str] = {
     "rgbt/rig/paper.py::hartley_normalization::p = np.asarray(points, dtype=np.float64).reshape(-1, 2)::54::1 -> 2":
         _NEG,
@@ -117,6 +119,22 @@ EQUIVALENT: dict[str, str] = {
     "1e-09 -> 2e-09": _ATAN,
     "rgbt/pixels.py::radial_limit::bad = np.nonzero(np.diff(g) <= 0)[0]::25::<= -> < (#0)":
         "two bit-identical neighbouring samples of theta_d (a flat step) never occur before the turning point",
+    "rgbt/pixels.py::grid_from_map::& (uv_in[..., 1] >= -eps) & (uv_in[..., 1] <= h - 1 + eps))::43::<= -> < (#0)":
+        _EDGE,
+    "rgbt/pixels.py::grid_from_map::& (uv_in[..., 1] >= -eps) & (uv_in[..., 1] <= h - 1 + eps))::17::>= -> > (#0)":
+        _EDGE,
+    "rgbt/pixels.py::grid_from_map::inside = ((uv_in[..., 0] >= -eps) & (uv_in[..., 0] <= w - 1 + eps)::15::>= -> > (#0)":
+        _EDGE,
+    "rgbt/pixels.py::grid_from_map::inside = ((uv_in[..., 0] >= -eps) & (uv_in[..., 0] <= w - 1 + eps)::41::<= -> < (#0)":
+        _EDGE,
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::55::<= -> < (#0)":
+        _EDGE,
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::41::>= -> > (#0)":
+        _EDGE,
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::14::>= -> > (#0)":
+        _EDGE,
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::28::<= -> < (#0)":
+        _EDGE,
     "rgbt/export/writer.py::_atomic_write::atomic_write_bytes(path, data, fsync=True, tmp=_tmp_name(path))::41::"
     "True -> False": "fsync only matters when the machine loses power before the data reach the disk",
     "rgbt/export/writer.py::_ShardWriter.__init__::self.tmp.unlink(missing_ok=True)::39::True -> False":

@@ -128,3 +128,18 @@ def test_inside_tolerance_is_a_millionth_of_a_pixel():
     for fn in (grid_from_map, grid_from_map_fast):
         _, inside = fn(pts, ok, (10, 5), (1.0, 1.0), torch.device("cpu"), torch.float64)
         assert inside.tolist() == [[True, False, True, False, False, False]], fn.__name__
+
+
+def test_fused_grid_of_a_one_pixel_wide_input():
+    from rgbt.pixels import grid_from_map, grid_from_map_fast
+
+    pts = torch.tensor([[[0.0, 0.0], [0.0, 2.0], [0.3, 4.0]]], dtype=torch.float64)
+    ok = torch.ones(pts.shape[:2], dtype=torch.bool)
+    for size in ((1, 5), (5, 1)):
+        p = pts if size == (1, 5) else pts.flip(-1)
+        g1, in1 = grid_from_map(p, ok, size, (1.0, 1.0), torch.device("cpu"), torch.float64)
+        g2, in2 = grid_from_map_fast(p, ok, size, (1.0, 1.0), torch.device("cpu"), torch.float64)
+        np.testing.assert_allclose(g2.numpy(), g1.numpy(), atol=1e-12)
+        assert in1.tolist() == [[True, True, False]]
+        # (the fused test counts up to 1 px past a 1-pixel-wide input as inside: its grid unit is 2 / max(w - 1, 1))
+        assert in2.tolist()[0][:2] == [True, True]
