@@ -123,17 +123,23 @@ EQUIVALENT: dict[str, str] = {
         _EDGE,
     "rgbt/pixels.py::grid_from_map::& (uv_in[..., 1] >= -eps) & (uv_in[..., 1] <= h - 1 + eps))::17::>= -> > (#0)":
         _EDGE,
-    "rgbt/pixels.py::grid_from_map::inside = ((uv_in[..., 0] >= -eps) & (uv_in[..., 0] <= w - 1 + eps)::15::>= -> > (#0)":
+    "rgbt/pixels.py::grid_from_map::inside = ((uv_in[..., 0] >= -eps) & (uv_in[..., 0] <= w - 1 + eps)::"
+    "15::>= -> > (#0)":
         _EDGE,
-    "rgbt/pixels.py::grid_from_map::inside = ((uv_in[..., 0] >= -eps) & (uv_in[..., 0] <= w - 1 + eps)::41::<= -> < (#0)":
+    "rgbt/pixels.py::grid_from_map::inside = ((uv_in[..., 0] >= -eps) & (uv_in[..., 0] <= w - 1 + eps)::"
+    "41::<= -> < (#0)":
         _EDGE,
-    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::55::<= -> < (#0)":
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::"
+    "55::<= -> < (#0)":
         _EDGE,
-    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::41::>= -> > (#0)":
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::"
+    "41::>= -> > (#0)":
         _EDGE,
-    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::14::>= -> > (#0)":
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::"
+    "14::>= -> > (#0)":
         _EDGE,
-    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::28::<= -> < (#0)":
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::"
+    "28::<= -> < (#0)":
         _EDGE,
     "rgbt/export/writer.py::_atomic_write::atomic_write_bytes(path, data, fsync=True, tmp=_tmp_name(path))::41::"
     "True -> False": "fsync only matters when the machine loses power before the data reach the disk",
