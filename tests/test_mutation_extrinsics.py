@@ -32,7 +32,9 @@ def test_joint_and_stereo_recover_the_rig(solved):
     assert j.method == "joint" and s.method == "stereo" and set(j.candidates) == {"joint"}
     c = j.candidates["joint"]
     # measured: fit RMS 0.213 px (RGB) and 0.141 px (thermal): about the 0.25 px noise of each camera
-    assert 0.15 < c["fit_rms_rgb_px"] < 0.3 and 0.1 < c["fit_rms_thermal_px"] < 0.2
+    # (each camera's own residuals: a wrong split between the RGB and thermal parts moves these)
+    assert c["fit_rms_rgb_px"] == pytest.approx(0.2127, rel=0.02) and c["fit_rms_thermal_px"] == pytest.approx(
+        0.1415, rel=0.02)
     assert 1 <= c["iterations"] <= 4  # measured 3 (a wrong Jacobian takes more, or stops early)
     assert c["check_on"] == "fitted pairs" and 0.1 < c["check_rms_px"] < 0.2  # measured 0.1416
     assert not j.rejected and j.inliers == [p.name for p in pairs] and not j.skipped
