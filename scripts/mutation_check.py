@@ -83,6 +83,8 @@ _GRID = "the search grid's resolution (20001 vs 20002 samples) moves the limit b
 _ATAN = "atan(r_top) < pi / 2 for every finite radius, so the pi / 2 bound never applies"
 _EDGE = ("the inside test's bounds already carry a 1e-6 px tolerance: only a point exactly on it (to the last bit) "
          "tells >= from >")
+_RANGE = ("moves a bound of the search for s but keeps the first exact s inside it (the loop ascends and returns "
+          "the first match: test_integer_reduction_is_the_first_exact_factor checks it exhaustively on small sizes)")
 EQUIVALENT: dict[str, str] = {
     "rgbt/rig/paper.py::hartley_normalization::p = np.asarray(points, dtype=np.float64).reshape(-1, 2)::54::1 -> 2":
         _NEG,
@@ -141,6 +143,14 @@ EQUIVALENT: dict[str, str] = {
     "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::"
     "28::<= -> < (#0)":
         _EDGE,
+    "rgbt/pixels.py::_integer_reduction::for s in range(max(1, W // (w + 1)), W // max(w - 1, 1) + 2):::"
+    "62::2 -> 3": _RANGE,
+    "rgbt/pixels.py::_integer_reduction::for s in range(max(1, W // (w + 1)), W // max(w - 1, 1) + 2):::"
+    "36::1 -> 2": _RANGE,
+    "rgbt/pixels.py::_integer_reduction::for s in range(max(1, W // (w + 1)), W // max(w - 1, 1) + 2):::"
+    "57::1 -> 2": _RANGE,
+    "rgbt/pixels.py::_integer_reduction::for s in range(max(1, W // (w + 1)), W // max(w - 1, 1) + 2):::"
+    "54::1 -> 2": _RANGE,
     "rgbt/export/writer.py::_atomic_write::atomic_write_bytes(path, data, fsync=True, tmp=_tmp_name(path))::41::"
     "True -> False": "fsync only matters when the machine loses power before the data reach the disk",
     "rgbt/export/writer.py::_ShardWriter.__init__::self.tmp.unlink(missing_ok=True)::39::True -> False":
