@@ -85,6 +85,7 @@ _EDGE = ("the inside test's bounds already carry a 1e-6 px tolerance: only a poi
          "tells >= from >")
 _RANGE = ("moves a bound of the search for s but keeps the first exact s inside it (the loop ascends and returns "
           "the first match: test_integer_reduction_is_the_first_exact_factor checks it exhaustively on small sizes)")
+_BAR = "whether a finished progress bar stays on the terminal (leave=): display only"
 EQUIVALENT: dict[str, str] = {
     "rgbt/rig/paper.py::hartley_normalization::p = np.asarray(points, dtype=np.float64).reshape(-1, 2)::54::1 -> 2":
         _NEG,
@@ -151,6 +152,12 @@ EQUIVALENT: dict[str, str] = {
     "57::1 -> 2": _RANGE,
     "rgbt/pixels.py::_integer_reduction::for s in range(max(1, W // (w + 1)), W // max(w - 1, 1) + 2):::"
     "54::1 -> 2": _RANGE,
+    "rgbt/rig/extrinsics.py::_candidates::for m in tqdm(todo, desc=\"rig pose\", unit=\"solver\", "
+    "disable=not progress, "
+    "leave=False):::84::False -> True": _BAR,
+    "rgbt/rig/extrinsics.py::solve_extrinsics::for p in tqdm(pairs, desc=\"board poses\", unit=\"pair\", "
+    "disable=not progress, "
+    "leave=False):::86::False -> True": _BAR,
     "rgbt/export/writer.py::_atomic_write::atomic_write_bytes(path, data, fsync=True, tmp=_tmp_name(path))::41::"
     "True -> False": "fsync only matters when the machine loses power before the data reach the disk",
     "rgbt/export/writer.py::_ShardWriter.__init__::self.tmp.unlink(missing_ok=True)::39::True -> False":

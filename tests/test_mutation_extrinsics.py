@@ -89,9 +89,20 @@ def test_mixed_and_rational_lens_models():
     r = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board)
     assert r.method == "joint" and r.candidates["stereo"] == {
         "available": False, "why": "cv2.stereoCalibrate cannot mix pinhole-radtan and fisheye models"}
+    assert r.candidates["joint"]["check_on"] == "fitted pairs"  # 4 pairs: too few for cross-validation folds
     assert rot_err_deg(r.R, rig.R) < 0.0016 and np.linalg.norm(r.t - rig.t) < 0.08e-3  # measured 0.0011 deg, 0.054 mm
     d = np.r_[base.thermal.dist_coeffs[:5], 0.01, 0.0, 0.0]
     rat = CameraModel(base.thermal.image_size, base.thermal.K, d, model="pinhole-rational")
     rig2 = SyntheticRig(base.rgb, rat, base.R, base.t, board=base.board)
     s = solve_extrinsics(board_pairs(rig2, 4, seed=7), rig2.rgb, rig2.thermal, rig2.board, method="stereo")
     assert rot_err_deg(s.R, rig2.R) < 0.0012 and np.linalg.norm(s.t - rig2.t) < 0.09e-3  # measured 0.0008, 0.060 mm
+
+
+def test_stereo_takes_views_of_exactly_four_points(solved):
+    # views with 4 common points (the least a pose needs) still go into stereoCalibrate
+    rig, pairs, _ = solved
+    four = [PairPoints(p.name, p.keys[:4], p.rgb_px[:4], p.thermal_px[:4], p.rgb_und[:4], p.thermal_und[:4],
+                       rgb_all=p.rgb_all, thermal_all=p.thermal_all) for p in pairs[:4]]
+    r = solve_extrinsics(four, rig.rgb, rig.thermal, rig.board, method="stereo")
+    assert r.method == "stereo" and r.candidates["stereo"]["available"]
+    assert rot_err_deg(r.R, rig.R) < 0.03 and np.linalg.norm(r.t - rig.t) < 1.2e-3  # measured 0.020 deg, 0.78 mm
