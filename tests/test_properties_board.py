@@ -30,6 +30,13 @@ def test_apriltag_keys_are_tag_corners(board, data):
     # derived here from the id order by hand. Catches: a swapped divmod, TR/BL swapped, the centre at s instead
     # of s / 2, pitch without the spacing, or a wrong id order (bottom_up / right_to_left reversed).
     ids = board.tag_ids
+    np.testing.assert_array_equal(ids, np.arange(board.first_id, board.first_id + board.rows * board.cols))
+    for outside in (board.first_id - 1, board.first_id + board.rows * board.cols):
+        try:
+            board.tag_grid_position(outside)
+            raise AssertionError(f"tag {outside} is not on the board")
+        except KeyError:
+            pass
     tid = int(data.draw(st.sampled_from(list(ids))))
     k = tid - board.first_id
     r, c = divmod(k, board.cols)

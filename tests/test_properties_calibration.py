@@ -174,6 +174,7 @@ def calibrations(draw):
               "other": draw(jsonish)}
     return RigCalibration(rgb, th, Extrinsics(R, t, extra={"method": "joint"}) if has_ext else None,
                           hom if has_ext is False or draw(st.booleans()) else None, paper, errors=errors,
+                          board=draw(st.one_of(st.none(), st.just({"rows": 5, "cols": 7, "tag_size_m": 0.088}))),
                           versions={"rgbt": "0.1.0"}, inputs_hash=draw(st.one_of(st.none(), st.text(max_size=8))),
                           extra={"inputs": draw(jsonish)})
 
@@ -208,7 +209,7 @@ def test_calibration_file_round_trip(cal):
         back = load_calibration(p)
         _same(cal, back)
         assert back.errors == json.loads(json.dumps(cal.errors)) and back.extra == json.loads(json.dumps(cal.extra))
-        assert back.source == str(p)
+        assert back.source == str(p) and back.board == cal.board
         q, side = save_calibration_split(cal, Path(tmp) / "split.json", evidence={"pairs": {"a": {"rgb": "x"}}})
         assert side == sidecar_path(q) == Path(tmp) / "split.errors.json"
         small = load_calibration(q)
