@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import pytest
@@ -92,3 +93,19 @@ def flight_b(tmp_path_factory):
     out = generate_dataset(tmp_path_factory.mktemp("rig_b"), n_board=12, n_facade=3, seed=5,
                            rgb_size=(2000, 1500), baseline_m=0.03, board=PAPER_BOARD, progress=False)
     return out, calibrate_flight(out), load_ground_truth(out)
+
+
+# --- speed/coverage (issue 13): the coverage total in one line at the end of the run (pyproject.toml's addopts)
+def pytest_terminal_summary(terminalreporter, config):
+    """pytest-cov's combined data (``--cov=rgbt --cov-branch``, all xdist workers): covered statements and
+    branches over all of them, as coverage.py's total."""
+    plugin = config.pluginmanager.getplugin("_cov")
+    cov = getattr(getattr(plugin, "cov_controller", None), "cov", None)
+    if cov is None:
+        return
+    try:
+        total = cov.report(ignore_errors=True, output_format="total", file=io.StringIO())
+    except Exception as e:  # coverage's NoDataError and the like: say so, do not fail the run
+        terminalreporter.write_line(f"coverage of rgbt/: not available ({e})")
+        return
+    terminalreporter.write_line(f"coverage of rgbt/ (statements and branches, pytest-cov): {total:.1f}%")
