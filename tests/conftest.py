@@ -95,6 +95,19 @@ def flight_b(tmp_path_factory):
     return out, calibrate_flight(out), load_ground_truth(out)
 
 
+# --- speed/coverage (issue 13): the slowest modules first, so that with two xdist workers (--dist loadscope,
+# --no-loadscope-reorder: modules are handed out in this order) the long ones do not start last. CPU seconds
+# measured on the 2-core machine (whole module, fixtures included); every other module keeps its place after them.
+SLOW_MODULES = ("test_readme.py", "test_realdata_chessboard_sb.py", "test_export_ray_cluster.py", "test_export_ray.py",
+                "test_dataset.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Move the tests of SLOW_MODULES to the front (stable: each module's own order is kept)."""
+    rank = {name: k for k, name in enumerate(SLOW_MODULES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 # --- speed/coverage (issue 13): the coverage total in one line at the end of the run (pyproject.toml's addopts)
 def pytest_terminal_summary(terminalreporter, config):
     """pytest-cov's combined data (``--cov=rgbt --cov-branch``, all xdist workers): covered statements and
