@@ -34,7 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 RUN = {"bash", "python"}
 KNOWN = RUN | {"bash no-run", "python no-run", "yaml", "text", ""}
-DEMO_ARGS = ["--views", "10", "--facades", "2", "--scenes", "6", "--rgb-size", "640x480", "--no-progress"]
+# 5 training scenes: the fewest that still make two shards of 4 + 1 (`--samples-per-shard 4`) for the README's
+# webdataset DataLoader with num_workers=2 (a worker without a shard fails); 3 of them for `rgbt preview --index 0 1 2`.
+DEMO_ARGS = ["--views", "10", "--facades", "2", "--scenes", "5", "--rgb-size", "640x480", "--no-progress"]
 TIMEOUT_S = 1200
 
 
