@@ -98,8 +98,14 @@ def flight_b(tmp_path_factory):
 # --- speed/coverage (issue 13): the slowest modules first, so that with two xdist workers (--dist loadscope,
 # --no-loadscope-reorder: modules are handed out in this order) the long ones do not start last. CPU seconds
 # measured on the 2-core machine (whole module, fixtures included); every other module keeps its place after them.
-SLOW_MODULES = ("test_readme.py", "test_realdata_chessboard_sb.py", "test_export_ray_cluster.py", "test_export_ray.py",
-                "test_dataset.py")
+SLOW_MODULES = ("test_readme.py",                  # 155 s CPU (xdist worker, with coverage)
+                "test_cmd_calibrate_refusal.py",   # 121 s (the wrong-board test alone 79 s)
+                "test_realdata.py",                # 87 s (skipped without ../shared/realdata)
+                "test_cmd_calibrate.py",           # 73 s
+                "test_realdata_verdict.py",        # 72 s
+                "test_realdata_chessboard_sb.py",  # 52 s
+                "test_export_ray_cluster.py",      # little CPU here, but ~1 min of wall for the Ray nodes
+                "test_dataset.py")                 # 26 s
 
 
 def pytest_collection_modifyitems(config, items):
