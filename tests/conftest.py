@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import pytest
@@ -126,3 +127,38 @@ else:
     settings.register_profile("mutation", max_examples=12, deadline=None, derandomize=True, database=None,
                               phases=[Phase.explicit, Phase.generate], suppress_health_check=[HealthCheck.too_slow])
     settings.load_profile(os.environ.get("RGBT_HYPOTHESIS_PROFILE", "rgbt"))
+
+
+# --- speed/coverage (issue 13): the slowest modules first, so that with two xdist workers (--dist loadscope,
+# --no-loadscope-reorder: modules are handed out in this order) the long ones do not start last. CPU seconds
+# measured on the 2-core machine (whole module, fixtures included); every other module keeps its place after them.
+SLOW_MODULES = ("test_readme.py",                  # 155 s CPU (xdist worker, with coverage)
+                "test_cmd_calibrate_refusal.py",   # 121 s (the wrong-board test alone 79 s)
+                "test_realdata.py",                # 87 s (skipped without ../shared/realdata)
+                "test_cmd_calibrate.py",           # 73 s
+                "test_realdata_verdict.py",        # 72 s
+                "test_realdata_chessboard_sb.py",  # 52 s
+                "test_export_ray_cluster.py",      # little CPU here, but ~1 min of wall for the Ray nodes
+                "test_dataset.py")                 # 26 s
+
+
+def pytest_collection_modifyitems(config, items):
+    """Move the tests of SLOW_MODULES to the front (stable: each module's own order is kept)."""
+    rank = {name: k for k, name in enumerate(SLOW_MODULES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
+# --- speed/coverage (issue 13): the coverage total in one line at the end of the run (pyproject.toml's addopts)
+def pytest_terminal_summary(terminalreporter, config):
+    """pytest-cov's combined data (``--cov=rgbt --cov-branch``, all xdist workers): covered statements and
+    branches over all of them, as coverage.py's total."""
+    plugin = config.pluginmanager.getplugin("_cov")
+    cov = getattr(getattr(plugin, "cov_controller", None), "cov", None)
+    if cov is None:
+        return
+    try:
+        total = cov.report(ignore_errors=True, output_format="total", file=io.StringIO())
+    except Exception as e:  # coverage's NoDataError and the like: say so, do not fail the run
+        terminalreporter.write_line(f"coverage of rgbt/: not available ({e})")
+        return
+    terminalreporter.write_line(f"coverage of rgbt/ (statements and branches, pytest-cov): {total:.1f}%")
