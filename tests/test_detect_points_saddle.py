@@ -259,3 +259,41 @@ def test_shape_check_judges_square_means_not_their_spread():
         edge = np.array([S_apply(fr.H[i], mid[i : i + 1])[0] for i in range(54)])
         ok_e, _ = saddle_check(smooth, fr.H, edge, mid, 1.0)
         assert not ok_e.any(), (background, ok_e.sum())
+
+
+def _displace(img: np.ndarray, at: np.ndarray, shift: np.ndarray, square: float) -> np.ndarray:
+    """The image around ``at`` moved by ``shift`` (px), smoothly: a pure translation within 0.6 of a square,
+    tapering to none at 0.95 (a clean saddle that is not where the lattice puts the corner)."""
+    h, w = img.shape
+    X, Y = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    a = np.clip((0.95 - np.hypot(X - at[0] - shift[0], Y - at[1] - shift[1]) / square) / 0.35, 0.0, 1.0)
+    wgt = a * a * (3 - 2 * a)
+    return cv2.remap(img, (X - shift[0] * wgt).astype(np.float32), (Y - shift[1] * wgt).astype(np.float32),
+                     cv2.INTER_LINEAR)
+
+
+def test_refit_landing_on_the_rejected_answer_is_dropped():
+    """The sean85914 thermal pattern: an outer corner's only saddle nearby is 0.2 of a square off the lattice
+    (there, the board's edge), the input 0.27 of a square from it. The first fit lands on it and is rejected
+    (moved too far); the re-fit from the lattice prediction lands on the same point: the same answer,
+    which the neighbours do not confirm, so it is dropped. Before: kept, 5-9 px off the truth (measured;
+    off the prediction 0.17-0.19 of a square). A corner whose input is as far off but whose fit lands on
+    the lattice (a real outer corner of the MRT set) is still re-fitted and kept."""
+    R, t = _pose(5, 20, 4, 0.3)
+    img, uv = render(R, t, margin_m=0.01, blur=1.0)
+    rc = np.stack(np.divmod(np.arange(54), 9), 1)
+    fr = local_frames(rc, uv, CAM.image_size)
+    start = uv.copy()
+    planted = {8: [1.0, 0.0], 45: [-1.0, 0.0]}
+    for k, d in planted.items():
+        shift = 0.2 * fr.square[k] * np.array(d)
+        img = _displace(img, uv[k], shift, fr.square[k])
+        start[k] = uv[k] + shift + [0.0, 0.27 * fr.square[k]]
+    start[4] = uv[4] + [0.0, 0.27 * fr.square[4]]  # an outer corner on its saddle, the input far off
+    fit = refine_saddles(img, rc, start)
+    for k in planted:
+        assert not fit.keep[k], (k, fit.points[k], uv[k])
+    assert fit.info["drop_reasons"].get("moved too far", 0) >= 2
+    assert fit.keep[4] and fit.refitted[4] and np.linalg.norm(fit.points[4] - uv[4]) < 0.3
+    keep = fit.keep
+    assert keep.sum() >= 50 and np.linalg.norm(fit.points[keep] - uv[keep], axis=1).max() < 0.3

@@ -18,7 +18,8 @@ refined corner is checked:
   fraction of the local square.
 
 A corner failing a check is re-fitted from its lattice prediction (its window sized there); if it
-still fails, it is dropped rather than reported. Thresholds scale with the local square size and the
+still fails, or the re-fit lands where the first fit did (the rejected answer again) without the
+neighbours confirming it tightly, it is dropped rather than reported. Thresholds scale with the local square size and the
 local contrast and noise; none is tuned to a data set. Pixel convention: OpenCV's.
 """
 
@@ -41,6 +42,10 @@ _WIN_FRACTION = 0.5  # window half-size / distance from the corner to the edge o
 _WIN_SQUARE = 0.3  # window half-size / the local square (larger windows average more noise away on synthetic
 # boards but fit the real thermal boards worse: MRT leave-one-out 0.115 -> 0.163 px at 0.6)
 _PRE_BLUR = 0.7  # the smoothing both fits see (as the rest of the chessboard finder)
+_SAME = 0.05  # a re-fit within this fraction of a square of the first fit's point is the same answer
+_CONFIRM = 0.125  # ... and stands only this close (squares) to the neighbours' prediction: half an inner corner's
+# lattice tolerance (real sets' first-fit corners: inner ones all within 0.105, outer ones 99 % within 0.13; a
+# real MRT outer corner re-fitted so: 0.03, the sean85914 thermal corner on the board's edge: 0.20)
 
 # Offsets of the symmetric fit on the unit square, half-plane only (x and -x give one residual); the grid
 # is as fine as the largest window needs for about one sample per pixel (noise averages over all of them).
@@ -372,6 +377,13 @@ def refine_saddles(gray: np.ndarray, rc: np.ndarray, pts: np.ndarray) -> SaddleF
     if len(bad):
         # a second chance from where the neighbours put the corner (its window sized there)
         p2, why2, _ = _fit(img, grads, fr, L, bad, fr.predicted[bad], noise, (w, h), sig_ref=sig_ref)
+        # a re-fit landing where the first fit landed is the answer already rejected (the image leads there
+        # from the input and from the prediction alike: a T-junction, the board's edge); it stands only
+        # where the neighbours confirm it tightly
+        sq = fr.square[bad]
+        same = np.linalg.norm(p2 - out[bad], axis=1) < _SAME * sq
+        loose = np.linalg.norm(p2 - fr.predicted[bad], axis=1) >= _CONFIRM * sq
+        why2[(why2 == 0) & same & loose] = why[bad][(why2 == 0) & same & loose]
         ok2 = why2 == 0
         out[bad[ok2]] = p2[ok2]
         refitted[bad[ok2]] = True
