@@ -19,8 +19,8 @@ refined corner is checked:
 
 A corner failing a check is re-fitted from its lattice prediction (its window sized there); if it
 still fails, or the re-fit lands where the first fit did (the rejected answer again) without the
-neighbours confirming it tightly, it is dropped rather than reported. Thresholds scale with the local square size and the
-local contrast and noise; none is tuned to a data set. Pixel convention: OpenCV's.
+neighbours confirming it tightly, it is dropped rather than reported. Thresholds scale with the local
+square size and the local contrast and noise; none is tuned to a data set. Pixel convention: OpenCV's.
 """
 
 from __future__ import annotations
