@@ -76,7 +76,7 @@ def test_bad_inputs(solved):
 def test_mixed_and_rational_lens_models():
     # a fisheye thermal lens beside a pinhole RGB: stereoCalibrate cannot mix them (the candidate says so), the
     # joint solver can; a rational thermal model goes through stereoCalibrate with CALIB_RATIONAL_MODEL.
-    # (Two fisheye cameras are not tested: cv2.fisheye.stereoCalibrate raises in OpenCV 5.1, see the report.)
+    # (two fisheye cameras: test_two_fisheye_cameras)
     from rgbt.calibration import CameraModel
     from rgbt.synthetic import SyntheticRig
 
@@ -106,3 +106,65 @@ def test_stereo_takes_views_of_exactly_four_points(solved):
     r = solve_extrinsics(four, rig.rgb, rig.thermal, rig.board, method="stereo")
     assert r.method == "stereo" and r.candidates["stereo"]["available"]
     assert rot_err_deg(r.R, rig.R) < 0.03 and np.linalg.norm(r.t - rig.t) < 1.2e-3  # measured 0.020 deg, 0.78 mm
+
+
+@pytest.fixture(scope="module")
+def fisheye_rig():
+    from rgbt.calibration import CameraModel
+    from rgbt.synthetic import SyntheticRig
+
+    base = make_rig(seed=0)
+    rgb = CameraModel(base.rgb.image_size, base.rgb.K, [-0.03, 0.005, 0.0, 0.0], model="fisheye")
+    th = CameraModel(base.thermal.image_size, base.thermal.K, [-0.05, 0.01, 0.0, 0.0], model="fisheye")
+    rig = SyntheticRig(rgb, th, base.R, base.t, board=base.board)
+    return rig, board_pairs(rig, 8, seed=3)
+
+
+def test_two_fisheye_cameras(fisheye_rig):
+    # cv2.fisheye.stereoCalibrate of OpenCV 5.1 needs the same number of points in every view (opencv#21748):
+    # the views (130..240 common points) go in as interleaved equal-size parts. It used to raise cv2.error.
+    rig, pairs = fisheye_rig
+    s = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board, method="stereo")
+    assert s.method == "stereo" and s.candidates["stereo"]["available"]
+    assert rot_err_deg(s.R, rig.R) < 0.0025 and np.linalg.norm(s.t - rig.t) < 0.053e-3  # measured 0.0017 deg, 0.035 mm
+    r = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board)
+    assert set(r.candidates) == {"stereo", "joint"} and all(c["available"] for c in r.candidates.values())
+    assert all(c["check_on"] == "4-fold cross-validation" and c["check_rms_px"] < 0.21  # measured 0.143 both
+               for c in r.candidates.values())
+    assert rot_err_deg(r.R, rig.R) < 0.0027 and np.linalg.norm(r.t - rig.t) < 0.053e-3  # measured 0.0017-0.0018, 0.035
+
+
+def test_two_fisheye_cameras_fall_back_to_joint(fisheye_rig):
+    # 4-point views: OpenCV's fisheye stereo fails on them (an assertion in its pose start); the candidate says
+    # why and "auto" keeps the joint solver instead of crashing; "stereo" alone is a RigError naming the failure
+    rig, pairs = fisheye_rig
+    four = [PairPoints(p.name, p.keys[:4], p.rgb_px[:4], p.thermal_px[:4], p.rgb_und[:4], p.thermal_und[:4],
+                       rgb_all=p.rgb_all, thermal_all=p.thermal_all) for p in pairs[:4]]
+    r = solve_extrinsics(four, rig.rgb, rig.thermal, rig.board)
+    st = r.candidates["stereo"]
+    assert r.method == "joint" and not st["available"] and st["why"].startswith("cv2.fisheye.stereoCalibrate failed:")
+    assert rot_err_deg(r.R, rig.R) < 0.0056 and np.linalg.norm(r.t - rig.t) < 0.135e-3  # measured 0.0037 deg, 0.090 mm
+    with pytest.raises(RigError, match="no extrinsics solver could run.*fisheye.stereoCalibrate failed"):
+        solve_extrinsics(four, rig.rgb, rig.thermal, rig.board, method="stereo")
+
+
+def test_equal_size_views_are_interleaved_parts():
+    from rgbt.rig.extrinsics import _equal_size_views
+
+    def view(n, base):
+        X = np.arange(base, base + n, dtype=float)[:, None] * np.ones(3)
+        return X, X[:, :2] + 0.5, X[:, :2] - 0.5
+
+    # smallest view 45: parts of 45 keep 45 + 90 + 90 = 225 of 235 points; 22 would keep 220, 15 keep 225 (ties:
+    # the larger part wins)
+    parts = _equal_size_views([view(45, 0), view(100, 1000), view(90, 2000)])
+    assert [len(p[0]) for p in parts] == [45] * 5
+    assert np.array_equal(parts[1][0][:3, 0], [1000, 1002, 1004]) and np.array_equal(parts[2][0][:3, 0], [1001, 1003,
+                                                                                                           1005])
+    for X, a, b in parts:  # the three arrays stay aligned
+        np.testing.assert_array_equal(a, X[:, :2] + 0.5)
+        np.testing.assert_array_equal(b, X[:, :2] - 0.5)
+    # a smallest view of 60 beside 90-point views: parts of 30 (or 20) keep 60 + 3 * 90 = 330 points, of 60 only 240
+    parts = _equal_size_views([view(60, 0), *(view(90, 1000 * k) for k in (1, 2, 3))])
+    assert {len(p[0]) for p in parts} == {30} and len(parts) == 2 + 3 * 3
+    assert len(_equal_size_views([view(10, 0), view(39, 100)])) == 1 + 3  # below 20 points: never split further

@@ -48,37 +48,70 @@ class ExtrinsicsResult:
 
 
 
-def _stereo_calibrate(poses: Sequence[_PairPose], rgb: CameraModel, thermal: CameraModel,
-                      R0: np.ndarray, t0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """``cv2.stereoCalibrate`` with both cameras' intrinsics fixed (None when the models cannot mix)."""
-    obj = [pp.X_common.reshape(-1, 1, 3).astype(np.float64) for pp in poses if len(pp.X_common) >= 4]
-    p1 = [pp.common_rgb.reshape(-1, 1, 2).astype(np.float64) for pp in poses if len(pp.X_common) >= 4]
-    p2 = [pp.common_th.reshape(-1, 1, 2).astype(np.float64) for pp in poses if len(pp.X_common) >= 4]
-    if not obj:
-        return None
+def _equal_size_views(views: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], min_part: int = 20
+                      ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Views (board points (N, 3), RGB and thermal pixels (N, 2)) as parts of one common size ``m``.
+
+    ``cv2.fisheye.stereoCalibrate`` (OpenCV <= 5.1, opencv#21748) reads every view as having the first view's
+    point count. A view of N points becomes ``N // m`` interleaved parts (every k-th point, so each part still
+    spans the board), each its own board pose. ``m`` is the smallest view's size or a divisor of it of at
+    least ``min_part`` points, whichever keeps the most points (parts of a few points fail OpenCV's pose start).
+    """
+    sizes = np.array([len(v[0]) for v in views])
+    n0 = int(sizes.min())
+    cands = [n0] + [n0 // k for k in range(2, 9) if n0 // k >= min_part]
+    m = max(cands, key=lambda c: (int((sizes // c).sum()) * c, c))
+    out = []
+    for X, a, b in views:
+        k = len(X) // m
+        for j in range(k):
+            idx = np.arange(j, len(X), k)[:m]
+            out.append((X[idx], a[idx], b[idx]))
+    return out
+
+
+def _stereo_calibrate(poses: Sequence[_PairPose], rgb: CameraModel, thermal: CameraModel
+                      ) -> tuple[np.ndarray, np.ndarray] | str:
+    """``cv2.stereoCalibrate`` (``cv2.fisheye.stereoCalibrate`` for two fisheye lenses) with both cameras'
+    intrinsics fixed; where it cannot run, why (the models cannot mix, or OpenCV's error)."""
+    views = [(pp.X_common, pp.common_rgb, pp.common_th) for pp in poses if len(pp.X_common) >= 4]
+    if not views:
+        return "no pair has 4 or more common points"
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
-    if rgb.model == "fisheye" and thermal.model == "fisheye":
-        flags = cv2.fisheye.CALIB_FIX_INTRINSIC
-        out = cv2.fisheye.stereoCalibrate(obj, p1, p2, rgb.K.copy(), rgb.dist_coeffs.copy(), thermal.K.copy(),
-                                          thermal.dist_coeffs.copy(), rgb.image_size,
-                                          R0.copy(), t0.reshape(3, 1).copy(),
-                                          flags=flags | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS, criteria=crit)
-        R, T = out[5], out[6]
-    elif rgb.model != "fisheye" and thermal.model != "fisheye":
-        # OpenCV 5 refuses CALIB_USE_EXTRINSIC_GUESS here; it initializes from per-view PnP itself.
-        flags = cv2.CALIB_FIX_INTRINSIC
-        if len(rgb.dist_coeffs) > 5 or len(thermal.dist_coeffs) > 5:
-            flags |= cv2.CALIB_RATIONAL_MODEL
-        n = 8 if flags & cv2.CALIB_RATIONAL_MODEL else 5
-        d1 = np.zeros(n)
-        d1[: min(n, len(rgb.dist_coeffs))] = rgb.dist_coeffs[:n]
-        d2 = np.zeros(n)
-        d2[: min(n, len(thermal.dist_coeffs))] = thermal.dist_coeffs[:n]
-        out = cv2.stereoCalibrate(obj, p1, p2, rgb.K.copy(), d1, thermal.K.copy(), d2, rgb.image_size,
-                                  flags=flags, criteria=crit)
-        R, T = out[5], out[6]
-    else:
-        return None
+    fisheye = rgb.model == "fisheye", thermal.model == "fisheye"
+    if fisheye[0] != fisheye[1]:
+        return f"cv2.stereoCalibrate cannot mix {rgb.model} and {thermal.model} models"
+    try:
+        if all(fisheye):
+            # OpenCV 5.1 takes (1, N, 3) / (1, N, 2) float64 points, D (4, 1); R, T come back as outputs
+            parts = _equal_size_views(views)
+            obj = [X.reshape(1, -1, 3).astype(np.float64) for X, _, _ in parts]
+            p1 = [a.reshape(1, -1, 2).astype(np.float64) for _, a, _ in parts]
+            p2 = [b.reshape(1, -1, 2).astype(np.float64) for _, _, b in parts]
+            d1 = np.asarray(rgb.dist_coeffs, np.float64)[:4].reshape(4, 1).copy()
+            d2 = np.asarray(thermal.dist_coeffs, np.float64)[:4].reshape(4, 1).copy()
+            out = cv2.fisheye.stereoCalibrate(obj, p1, p2, rgb.K.astype(np.float64), d1, thermal.K.astype(np.float64),
+                                              d2, rgb.image_size, flags=cv2.fisheye.CALIB_FIX_INTRINSIC,
+                                              criteria=crit)
+        else:
+            obj = [X.reshape(-1, 1, 3).astype(np.float64) for X, _, _ in views]
+            p1 = [a.reshape(-1, 1, 2).astype(np.float64) for _, a, _ in views]
+            p2 = [b.reshape(-1, 1, 2).astype(np.float64) for _, _, b in views]
+            # OpenCV 5 refuses CALIB_USE_EXTRINSIC_GUESS here; it initializes from per-view PnP itself.
+            flags = cv2.CALIB_FIX_INTRINSIC
+            if len(rgb.dist_coeffs) > 5 or len(thermal.dist_coeffs) > 5:
+                flags |= cv2.CALIB_RATIONAL_MODEL
+            n = 8 if flags & cv2.CALIB_RATIONAL_MODEL else 5
+            d1 = np.zeros(n)
+            d1[: min(n, len(rgb.dist_coeffs))] = rgb.dist_coeffs[:n]
+            d2 = np.zeros(n)
+            d2[: min(n, len(thermal.dist_coeffs))] = thermal.dist_coeffs[:n]
+            out = cv2.stereoCalibrate(obj, p1, p2, rgb.K.copy(), d1, thermal.K.copy(), d2, rgb.image_size,
+                                      flags=flags, criteria=crit)
+    except cv2.error as e:
+        lines = [ln for ln in str(e).strip().splitlines() if ln.strip()]
+        return f"{'cv2.fisheye' if all(fisheye) else 'cv2'}.stereoCalibrate failed: {lines[-1] if lines else e}"
+    R, T = out[5], out[6]
     return np.asarray(R, float), np.asarray(T, float).reshape(3)
 
 
@@ -166,12 +199,12 @@ def _robust_rig_pose(poses: Sequence[_PairPose], rgb: CameraModel, thermal: Came
 
 
 def _fit(m: str, subset: Sequence[_PairPose], rgb: CameraModel, thermal: CameraModel, R: np.ndarray,
-         t: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]] | None:
-    """One solver's rig pose on ``subset``, started from (R, t); None where stereoCalibrate cannot run."""
+         t: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]] | str:
+    """One solver's rig pose on ``subset``, started from (R, t) (the joint solver); why, where it cannot run."""
     if m == "joint":
         return _joint_refine(subset, rgb, thermal, R, t)
-    st = _stereo_calibrate(subset, rgb, thermal, R, t)
-    return None if st is None else (st[0], st[1], {})
+    st = _stereo_calibrate(subset, rgb, thermal)
+    return st if isinstance(st, str) else (st[0], st[1], {})
 
 
 def _predict(thermal: CameraModel, Rc: np.ndarray, tc: np.ndarray, judge: Sequence[_PairPose]) -> np.ndarray:
@@ -197,20 +230,25 @@ def _candidates(method: str, used: Sequence[_PairPose], check_poses: Sequence[_P
     todo = ["stereo", "joint"] if method == "auto" else [method]
     for m in tqdm(todo, desc="rig pose", unit="solver", disable=not progress, leave=False):
         out = (R, t, info) if m == "joint" and reuse_refined else _fit(m, used, rgb, thermal, R, t)
-        if out is None:
-            candidates[m] = {"available": False,
-                             "why": f"cv2.stereoCalibrate cannot mix {rgb.model} and {thermal.model} models"}
+        if isinstance(out, str):
+            candidates[m] = {"available": False, "why": out}
             continue
         Rm, tm, minfo = out
         c: dict[str, Any] = {"available": True, "R": Rm, "t_m": tm, **minfo}
         if check_poses:
             c["check_rms_px"], c["check_on"] = rms(_predict(thermal, Rm, tm, check_poses)), "check pairs"
         elif folds and method == "auto":
-            res = []
+            res, why = [], ""
             for f in folds:
                 held = set(int(i) for i in f)
                 o = _fit(m, [pp for i, pp in enumerate(used) if i not in held], rgb, thermal, R, t)
-                res.append(_predict(thermal, o[0], o[1], [used[i] for i in sorted(held)]))  # type: ignore[index]
+                if isinstance(o, str):
+                    why = f"{o} (on a cross-validation fold)"
+                    break
+                res.append(_predict(thermal, o[0], o[1], [used[i] for i in sorted(held)]))
+            if why:
+                candidates[m] = {"available": False, "why": why}
+                continue
             c["check_rms_px"], c["check_on"] = rms(np.concatenate(res)), f"{len(folds)}-fold cross-validation"
         else:
             c["check_rms_px"], c["check_on"] = rms(_predict(thermal, Rm, tm, used)), "fitted pairs"
