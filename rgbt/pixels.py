@@ -79,6 +79,18 @@ def _integer_reduction(input_size: tuple[int, int], full_size: tuple[int, int]) 
     return None
 
 
+def _ceil_reduction(input_size: tuple[int, int], full_size: tuple[int, int]) -> int | None:
+    """The integer ``s >= 1`` with ``input = ceil(full / s)`` on both axes (of several, the one nearest the size
+    ratio), else None. Sizes are positive."""
+    (w, h), (W, H) = input_size, full_size
+    # ceil(W / s) = w  <=>  W / w <= s < W / (w - 1)
+    lo = max(-(-W // w), -(-H // h))
+    hi = min((W - 1) // (w - 1) if w > 1 else lo + W + H, (H - 1) // (h - 1) if h > 1 else lo + W + H)
+    if lo > hi:
+        return None
+    return min(max(round(2.0 / (w / W + h / H)), lo), hi)
+
+
 def input_scale(input_size: tuple[int, int], full_size: tuple[int, int],
                 scale: float | tuple[float, float] | None = None, *,
                 reduced_only: bool = False) -> tuple[float, float]:
@@ -93,18 +105,23 @@ def input_scale(input_size: tuple[int, int], full_size: tuple[int, int],
     enlarged or arbitrarily resampled image (a 30000x24000 file for a 640x512 calibration) is refused.
 
     Raises:
-        WarpInputError: the aspect ratio differs from the calibrated image's (a rotated or cropped input), or
-            with ``reduced_only`` the size is not the calibrated one nor an exact reduction of it.
+        WarpInputError: the aspect ratio differs from the calibrated image's (a rotated or cropped input), with
+            ``reduced_only`` the size is not the calibrated one nor an exact reduction of it, or either size has
+            no pixels on an axis (without an explicit ``scale``). It is a ``ValueError``.
     """
     w, h = input_size
     W, H = full_size
     if scale is not None:
         sx, sy = (scale, scale) if isinstance(scale, (int, float)) else scale
         return float(sx), float(sy)
+    if w < 1 or h < 1:
+        raise WarpInputError(f"input image is {w}x{h}: an image needs at least one pixel on each axis")
+    if W < 1 or H < 1:
+        raise WarpInputError(f"the calibrated image is {W}x{H}: it needs at least one pixel on each axis")
     if (w, h) == (W, H):
         return 1.0, 1.0
-    s = round(W / w) if w > 0 else 0
-    if s >= 1 and math.ceil(W / s) == w and math.ceil(H / s) == h:
+    s = _ceil_reduction((w, h), (W, H))
+    if s is not None:
         return 1.0 / s, 1.0 / s
     sx, sy = w / W, h / H
     if abs(sx / sy - 1.0) > 0.01:

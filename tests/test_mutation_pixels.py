@@ -108,6 +108,39 @@ def test_input_scale_refusals_and_exact_cases():
     assert _integer_reduction((213, 170), (641, 512)) == 3  # floor on both axes
 
 
+def test_input_scale_of_tiny_reductions_and_empty_images():
+    # ceil(10 / 3) = 4 on both axes: 1/3 exactly (``round(10 / 4) = 2`` used to miss it and give the ratio 0.4)
+    assert input_scale((4, 4), (10, 10)) == (1 / 3, 1 / 3)
+    assert input_scale((4, 3), (10, 9), reduced_only=True) == (1 / 3, 1 / 3)
+    # ceil(12 / s) = 2 for s = 6..11: the s nearest the size ratio (6), not the first search hit
+    assert input_scale((2, 2), (12, 12)) == (1 / 6, 1 / 6)
+    assert input_scale((3, 3), (9, 9)) == (1 / 3, 1 / 3) and input_scale((5, 5), (9, 9)) == (0.5, 0.5)
+    for bad in ((0, 0), (0, 5), (5, 0), (-1, 4)):
+        with pytest.raises(WarpInputError, match=rf"input image is {bad[0]}x{bad[1]}: an image needs at least one"):
+            input_scale(bad, (640, 512))
+    with pytest.raises(WarpInputError, match="the calibrated image is 0x512"):
+        input_scale((5, 5), (0, 512))
+    assert issubclass(WarpInputError, ValueError)
+
+
+def test_ceil_reduction_is_an_exact_factor():
+    # exhaustive on small sizes: an s with ceil(W / s) = w and ceil(H / s) = h whenever one exists (the one nearest
+    # the size ratio), else None
+    from rgbt.pixels import _ceil_reduction
+
+    for W, H in ((7, 5), (10, 10), (12, 9), (31, 17), (1, 1), (1, 6)):
+        for w in range(1, W + 2):
+            for h in range(1, H + 2):
+                ok = [s for s in range(1, 2 * (W + H)) if (w, h) == (-(-W // s), -(-H // s))]
+                got = _ceil_reduction((w, h), (W, H))
+                if not ok:
+                    assert got is None, (w, h, W, H)
+                    continue
+                assert got in ok or got >= max(W, H) and (w, h) == (1, 1), (w, h, W, H, got)
+                ratio = 2 / (w / W + h / H)
+                assert abs(got - ratio) <= min(abs(k - ratio) for k in ok) + 0.5, (w, h, W, H, got)
+
+
 def test_integer_reduction_is_the_first_exact_factor():
     # exhaustive on small sizes: the smallest s >= 1 with w in {floor, ceil}(W / s) and h likewise, else None
     for W, H in ((7, 5), (12, 9), (31, 17)):

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import torch
 import torch.nn.functional as F
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 from kornia.geometry.conversions import denormalize_pixel_coordinates, normalize_pixel_coordinates
 
@@ -111,21 +111,25 @@ def test_fused_grid_matches_grid_from_map(w, h, sx, sy, fr):
     assert not bool(in1[~ok].any())
 
 
-# Full sizes from 200 px: below that ``round(W / w)`` can pick the wrong s (W = 10, 1/3 -> w = 4, round(2.5) = 2),
-# and the tiny image gets its plain ratio 0.4 instead of 1/3 (found by this property; no camera is that small).
-@given(st.integers(200, 9000), st.integers(200, 9000), st.integers(1, 8), st.booleans())
-def test_integer_reductions_are_exact(W, H, s, ceil):
+# Full sizes from 8 px (``round(W / w)`` used to pick the wrong s below about 200 px: W = 10, 1/3 -> w = 4, round(2.5)
+# = 2, and the tiny image got its plain ratio 0.4 instead of 1/3; found by this property).
+@given(st.integers(8, 40) | st.integers(8, 9000), st.floats(0.5, 2.0), st.integers(1, 8), st.booleans())
+@example(10, 1.0, 3, True)
+def test_integer_reductions_are_exact(W, aspect, s, ceil):
     # Catches ``round`` -> floor, ``math.ceil`` -> floor, ``1.0 / s`` -> ``s`` or a wrong aspect tolerance in
     # input_scale, and a wrong search range in _integer_reduction: every ceil or floor of full / s is accepted
-    # with reduced_only and found as s (or an s giving the same size).
+    # with reduced_only and found as s (or an s giving the same size). Half the full widths are tiny (8..40 px).
+    H = max(8, round(W * aspect))
     w, h = (-(-W // s), -(-H // s)) if ceil else (W // s, H // s)
     if min(w, h) < 1 or abs((w / W) / (h / H) - 1) > 0.01:
         return  # not a valid reduction of this aspect (tiny images)
     sx, sy = input_scale((w, h), (W, H), reduced_only=True)
+    same = (sx == sy and (w, h) == (-(-W // round(1 / sx)), -(-H // round(1 / sx)))
+            and 1 / round(1 / sx) == sx)  # 1/k for a k giving the same ceil size (tiny images: several do)
     if ceil or (w, h) == (-(-W // s), -(-H // s)):
-        assert (sx, sy) == (1 / s, 1 / s) or (w, h) == (W, H) and (sx, sy) == (1.0, 1.0)
+        assert (sx, sy) == (1 / s, 1 / s) or same or (w, h) == (W, H) and (sx, sy) == (1.0, 1.0)
     else:
-        assert (sx, sy) == (w / W, h / H) or (sx, sy) == (1 / s, 1 / s)
+        assert (sx, sy) == (w / W, h / H) or (sx, sy) == (1 / s, 1 / s) or same
     k = _integer_reduction((w, h), (W, H))
     assert k is not None and w in (W // k, -(-W // k)) and h in (H // k, -(-H // k))
     assert input_scale((w, h), (W, H), 0.25) == (0.25, 0.25)  # an explicit scale wins
