@@ -186,8 +186,11 @@ def grid_from_map_fast(pts: torch.Tensor, ok: torch.Tensor, input_size: tuple[in
     b = torch.tensor([(0.5 * sx - 0.5) * gx - 1.0, (0.5 * sy - 0.5) * gy - 1.0], dtype=pts.dtype)
     grid = torch.addcmul(b, pts, a)
     gu, gv = grid[..., 0], grid[..., 1]
+    # input pixel -1e-6 .. (w - 1) + 1e-6 in grid units; a 1-pixel-wide axis (grid -1 at its only centre) ends there
     lu, lv = 1.0 + 1e-6 * gx, 1.0 + 1e-6 * gy
-    inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)
+    hu = lu if w > 1 else -1.0 + 1e-6 * gx
+    hv = lv if h > 1 else -1.0 + 1e-6 * gy
+    inside = (gu >= -lu) & (gu <= hu) & (gv >= -lv) & (gv <= hv)
     return grid[None].to(device=device, dtype=dtype), (ok & inside).to(device)
 
 

@@ -164,15 +164,22 @@ def test_inside_tolerance_is_a_millionth_of_a_pixel():
 
 
 def test_fused_grid_of_a_one_pixel_wide_input():
+    # a 1-pixel-wide (or -high) input: both grids count only its one pixel centre (+- 1e-6 px) as inside on that
+    # axis (the fused test used to count up to 1 px past it: its grid unit there is 2 / max(w - 1, 1) = 2)
     from rgbt.pixels import grid_from_map, grid_from_map_fast
 
-    pts = torch.tensor([[[0.0, 0.0], [0.0, 2.0], [0.3, 4.0]]], dtype=torch.float64)
+    pts = torch.tensor([[[0.0, 0.0], [0.0, 2.0], [0.3, 4.0], [0.5e-6, 1.0], [1.5e-6, 1.0], [-0.5e-6, 1.0],
+                         [-1.5e-6, 1.0], [1.0, 1.0], [1.0 + 0.5e-6, 1.0]]], dtype=torch.float64)
     ok = torch.ones(pts.shape[:2], dtype=torch.bool)
+    want = [[True, True, False, True, False, True, False, False, False]]
     for size in ((1, 5), (5, 1)):
         p = pts if size == (1, 5) else pts.flip(-1)
         g1, in1 = grid_from_map(p, ok, size, (1.0, 1.0), torch.device("cpu"), torch.float64)
         g2, in2 = grid_from_map_fast(p, ok, size, (1.0, 1.0), torch.device("cpu"), torch.float64)
         np.testing.assert_allclose(g2.numpy(), g1.numpy(), atol=1e-12)
-        assert in1.tolist() == [[True, True, False]]
-        # (the fused test counts up to 1 px past a 1-pixel-wide input as inside: its grid unit is 2 / max(w - 1, 1))
-        assert in2.tolist()[0][:2] == [True, True]
+        assert in1.tolist() == want and in2.tolist() == want, size
+        # a 1/2 reduction of a 2-pixel-wide image: full-res u = 0.5 is the reduced pixel's centre
+        q = p * 2 + 0.5
+        _, in3 = grid_from_map(q, ok, size, (0.5, 0.5), torch.device("cpu"), torch.float64)
+        _, in4 = grid_from_map_fast(q, ok, size, (0.5, 0.5), torch.device("cpu"), torch.float64)
+        assert in3.tolist() == in4.tolist() == want, size

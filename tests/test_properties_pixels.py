@@ -91,11 +91,13 @@ def test_reduced_input_reads_the_full_resolution_pixel(s, wr, hr, fr, fast):
     _close(out[0, :, 0].T, pts, rtol=0, atol=1e-9)
 
 
-@given(st.integers(2, 300), st.integers(2, 300), st.floats(0.05, 1.0), st.floats(0.05, 1.0),
+@given(st.integers(1, 300), st.integers(1, 300), st.floats(0.05, 1.0), st.floats(0.05, 1.0),
        st.lists(st.tuples(st.floats(-0.05, 1.05), st.floats(-0.05, 1.05)), min_size=1, max_size=30))
+@example(1, 5, 1.0, 1.0, [(0.5, 0.5), (0.9, 0.5), (1.0, 0.5)])
 def test_fused_grid_matches_grid_from_map(w, h, sx, sy, fr):
     # Catches a wrong fused coefficient (a, b) or inside bound in grid_from_map_fast, or a wrong inside test
-    # in grid_from_map: the two agree to rounding, and the inside mask is what the input pixels say.
+    # in grid_from_map: the two agree to rounding, and the inside mask is what the input pixels say. Sizes from 1 px:
+    # a 1-pixel-wide input has only its one pixel centre inside on that axis.
     W, H = w / sx, h / sy
     pts = torch.as_tensor(np.asarray(fr) * np.array([W, H]) - 0.5, dtype=torch.float64)[None]
     ok = torch.ones(pts.shape[:2], dtype=torch.bool)
