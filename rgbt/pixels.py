@@ -80,15 +80,11 @@ def _integer_reduction(input_size: tuple[int, int], full_size: tuple[int, int]) 
 
 
 def _ceil_reduction(input_size: tuple[int, int], full_size: tuple[int, int]) -> int | None:
-    """The integer ``s >= 1`` with ``input = ceil(full / s)`` on both axes (of several, the one nearest the size
-    ratio), else None. Sizes are positive."""
+    """The integer ``s >= 1`` with ``input = ceil(full / s)`` on both axes, else None; of several (tiny images),
+    the smallest, which is the one nearest the size ratio (``w / W >= 1 / s`` for each). Sizes are positive."""
     (w, h), (W, H) = input_size, full_size
-    # ceil(W / s) = w  <=>  W / w <= s < W / (w - 1)
-    lo = max(-(-W // w), -(-H // h))
-    hi = min((W - 1) // (w - 1) if w > 1 else lo + W + H, (H - 1) // (h - 1) if h > 1 else lo + W + H)
-    if lo > hi:
-        return None
-    return min(max(round(2.0 / (w / W + h / H)), lo), hi)
+    s = max(-(-W // w), -(-H // h))  # ceil(W / s) <= w  <=>  s >= W / w
+    return s if (-(-W // s), -(-H // s)) == (w, h) else None
 
 
 def input_scale(input_size: tuple[int, int], full_size: tuple[int, int],

@@ -77,8 +77,6 @@ _STRICT = "zip(..., strict=True) over two sequences that always have the same le
 # not strictly equivalent but unreachable: the fallback for a degenerate H~ (H~[2, 2] within 1e-12 of 0) never runs,
 # since per-pair centring maps each pair's centroid to the other's, so H~[2, 2] is about 1
 _H22 = "unreachable: the degenerate-H~ fallback (H~[2, 2] ~ 0) cannot occur after per-pair centring"
-_ZERO = "a zero-width input divides by zero (sx / sy) on either path"
-_S1 = "s = 1 cannot match: the full size (w, h) == (W, H) returned before, and ceil(W / 1) = W"
 _GRID = "the search grid's resolution (20001 vs 20002 samples) moves the limit by < 1e-4 of the radius"
 _ATAN = "atan(r_top) < pi / 2 for every finite radius, so the pi / 2 bound never applies"
 _EDGE = ("the inside test's bounds already carry a 1e-6 px tolerance: only a point exactly on it (to the last bit) "
@@ -101,11 +99,6 @@ EQUIVALENT: dict[str, str] = {
     "np.linalg.norm(H_t)::46::1e-12 -> 2e-12": _H22,
     "rgbt/rig/paper.py::homography_paper::for T_r, S_r, T_t, S_t in zip(Ts_r, Ss_r, Ts_t, Ss_t, strict=True):::65::"
     "True -> False": _STRICT,
-    "rgbt/pixels.py::input_scale::s = round(W / w) if w > 0 else 0::24::> -> >= (#0)": _ZERO,
-    "rgbt/pixels.py::input_scale::s = round(W / w) if w > 0 else 0::35::0 -> 1": _ZERO,
-    "rgbt/pixels.py::input_scale::if s >= 1 and math.ceil(W / s) == w and math.ceil(H / s) == h:::7::>= -> > (#0)":
-        _S1,
-    "rgbt/pixels.py::input_scale::if s >= 1 and math.ceil(W / s) == w and math.ceil(H / s) == h:::12::1 -> 2": _S1,
     "rgbt/pixels.py::input_scale::if abs(sx / sy - 1.0) > 0.01:::7::> -> >= (#0)":
         "an aspect ratio off by exactly 1 % (to the last bit) is the only input that tells > from >=",
     "rgbt/pixels.py::radial_limit::k = np.zeros(8)::17::8 -> 9": "a ninth coefficient, always 0, is never read",
@@ -132,16 +125,16 @@ EQUIVALENT: dict[str, str] = {
     "rgbt/pixels.py::grid_from_map::inside = ((uv_in[..., 0] >= -eps) & (uv_in[..., 0] <= w - 1 + eps)::"
     "41::<= -> < (#0)":
         _EDGE,
-    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::"
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= hu) & (gv >= -lv) & (gv <= hv)::"
     "55::<= -> < (#0)":
         _EDGE,
-    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::"
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= hu) & (gv >= -lv) & (gv <= hv)::"
     "41::>= -> > (#0)":
         _EDGE,
-    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::"
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= hu) & (gv >= -lv) & (gv <= hv)::"
     "14::>= -> > (#0)":
         _EDGE,
-    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)::"
+    "rgbt/pixels.py::grid_from_map_fast::inside = (gu >= -lu) & (gu <= hu) & (gv >= -lv) & (gv <= hv)::"
     "28::<= -> < (#0)":
         _EDGE,
     "rgbt/pixels.py::_integer_reduction::for s in range(max(1, W // (w + 1)), W // max(w - 1, 1) + 2):::"

@@ -164,9 +164,61 @@ def test_fisheye_drops_a_view_the_solver_refuses(rig, views_by_camera):
     views.insert(2, (keys, _degenerate_view(uv), "refused.png"))
     res = calibrate_camera(views, rig.board, model="fisheye", image_size=rig.thermal.image_size)
     assert [r.path for r in res.rejected_views] == ["refused.png"]
-    assert "fisheye solver" in res.rejected_views[0].reason and "least spread" in res.rejected_views[0].reason
+    assert "fisheye solver" in res.rejected_views[0].reason and "fits without it" in res.rejected_views[0].reason
     assert res.camera.views_used == 10
     assert np.all(focal_errors(res, rig.thermal) < 0.0009)  # measured (0.00050, 0.00058)
+
+
+@pytest.mark.parametrize("pos", [0, 10])
+def test_fisheye_drops_a_view_of_random_points(rig, views_by_camera, pos):
+    """A view of random points makes OpenCV's fisheye solver fail without naming it; the views are tried out
+    worst-under-a-pinhole-pre-fit first, and the one whose removal lets the fit succeed is dropped (the least
+    spread view used to be blamed again and again: "only 3 usable views of 11")."""
+    views = list(views_by_camera["thermal"][:10])
+    keys, uv = views_by_camera["thermal"][12]
+    views.insert(pos, (keys, np.random.default_rng(0).uniform(0, 640, uv.shape), "random.png"))
+    res = calibrate_camera(views, rig.board, model="fisheye", image_size=rig.thermal.image_size)
+    assert [r.path for r in res.rejected_views] == ["random.png"] and res.camera.views_used == 10
+    why = res.rejected_views[0].reason
+    assert "fits without it" in why and "pinhole pre-fit" in why and "in function" not in why
+    assert np.all(focal_errors(res, rig.thermal) < 0.0009)  # measured (0.00050, 0.00058), as without the view
+    assert res.rms_px < 0.53  # measured 0.351
+
+
+def test_fisheye_refused_view_rules(rig, views_by_camera, monkeypatch):
+    """_find_refused_fisheye_view on its own: the random view stands out under the pinhole pre-fit and is found by
+    trying views out; when no removal helps, the worst view under the pre-fit is blamed; without a pre-fit, the
+    least spread view (as before)."""
+    import rgbt.intrinsics.fit as fit_mod
+    from rgbt.errors import IntrinsicsError
+    from rgbt.intrinsics.views import _View
+
+    good = views_by_camera["thermal"][:8]
+    vs = [_View(i, None, k, uv, rig.board.keypoint_positions(k)) for i, (k, uv) in enumerate(good)]
+    bad = _View(99, None, vs[2].keys, np.random.default_rng(1).uniform(0, 640, vs[2].uv.shape), vs[2].obj)
+    views = [*vs[:3], bad, *vs[3:]]
+    size = rig.thermal.image_size
+    pre = fit_mod._prefit_view_rms(views, size)
+    assert pre is not None and int(np.argmax(pre[1])) == 3 and pre[1][3] > 20 * np.median(pre[1])
+    i, why = fit_mod._find_refused_fisheye_view(views, size, None, None)
+    assert i == 3 and "fits without it" in why
+    tried = []
+
+    def never(views, *a, **k):
+        tried.append(len(views))
+        raise cv2.error("no")
+
+    monkeypatch.setattr(fit_mod, "_fisheye_calibrate", never)
+    i, why = fit_mod._find_refused_fisheye_view(views, size, None, None)
+    assert i == 3 and why.endswith("; dropped") and "pinhole pre-fit" in why and tried == [8] * 8  # 8 tries at most
+
+    def no_start(*a, **k):
+        raise IntrinsicsError("no start")
+
+    monkeypatch.setattr(fit_mod, "_initial_guess", no_start)
+    spreads = [np.linalg.svd(v.uv - v.uv.mean(0), compute_uv=False)[-1] for v in views]
+    i, why = fit_mod._find_refused_fisheye_view(views, size, None, None)
+    assert i == int(np.argmin(spreads)) and "least spread" in why
 
 
 def test_fisheye_drops_the_view_opencv_names(rig, views_by_camera, monkeypatch):

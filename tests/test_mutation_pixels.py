@@ -118,8 +118,10 @@ def test_input_scale_of_tiny_reductions_and_empty_images():
     for bad in ((0, 0), (0, 5), (5, 0), (-1, 4)):
         with pytest.raises(WarpInputError, match=rf"input image is {bad[0]}x{bad[1]}: an image needs at least one"):
             input_scale(bad, (640, 512))
-    with pytest.raises(WarpInputError, match="the calibrated image is 0x512"):
-        input_scale((5, 5), (0, 512))
+    for full in ((0, 512), (640, 0)):
+        with pytest.raises(WarpInputError, match=rf"the calibrated image is {full[0]}x{full[1]}: it needs"):
+            input_scale((5, 5), full)
+    assert input_scale((1, 1), (1, 1)) == (1.0, 1.0) and input_scale((1, 1), (2, 1)) == (0.5, 0.5)
     assert issubclass(WarpInputError, ValueError)
 
 
@@ -183,3 +185,9 @@ def test_fused_grid_of_a_one_pixel_wide_input():
         _, in3 = grid_from_map(q, ok, size, (0.5, 0.5), torch.device("cpu"), torch.float64)
         _, in4 = grid_from_map_fast(q, ok, size, (0.5, 0.5), torch.device("cpu"), torch.float64)
         assert in3.tolist() == in4.tolist() == want, size
+    # 2 pixels wide: both pixel centres (0 and 1) are inside, 1 + 2e-6 is not
+    two = torch.tensor([[[0.0, 0.0], [1.0, 1.0], [1.0 + 2e-6, 1.0]]], dtype=torch.float64)
+    for size, q in (((2, 2), two), ((2, 2), two.flip(-1))):
+        _, in5 = grid_from_map_fast(q, torch.ones(1, 3, dtype=torch.bool), size, (1.0, 1.0), torch.device("cpu"),
+                                    torch.float64)
+        assert in5.tolist() == [[True, True, False]]

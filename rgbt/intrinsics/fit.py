@@ -180,7 +180,9 @@ def _cv_message(err: Exception) -> str:
     text = " ".join(str(err).split())
     m = re.search(r"error: \(-?\d+:[^)]*\) (.*)", text)
     msg = m.group(1) if m else text
-    return re.sub(r" in function '[^']*'", "", msg).strip()[:200]
+    # OpenCV 5: "in function 'sig'\n> message (expected: ...)\n>     ..." (lines joined above)
+    msg = re.sub(r"\s*in function '[^']*'\s*", " ", msg)
+    return re.sub(r"(^|\s)>\s", " ", msg).strip()[:200]
 
 
 def _view_named_in(err: cv2.error, n: int) -> int | None:
@@ -233,12 +235,54 @@ def _fit_model(views: list[_View], size: tuple[int, int], model: str, start: _Fi
     return best, refused
 
 
+# views tried out one at a time when the fisheye solver fails without naming one (worst under the pre-fit first)
+_MAX_DROP_TRIES = 8
+
+
+def _pnp_rms(views: list[_View], K: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """Each view's RMS (px) under the pinhole camera (K, D) with its pose found alone (inf where that fails)."""
+    out = []
+    for v in views:
+        obj, uv = v.obj.reshape(-1, 1, 3).astype(np.float64), v.uv.reshape(-1, 1, 2).astype(np.float64)
+        try:
+            ok, rvec, tvec = cv2.solvePnP(obj, uv, K, D)
+        except cv2.error:
+            ok = False
+        e = v.uv - _project("pinhole-radtan", v.obj, rvec, tvec, K, D) if ok else None
+        out.append(float(np.sqrt(np.mean(np.sum(e**2, axis=1)))) if e is not None else math.inf)
+    rms = np.asarray(out)
+    return np.where(np.isfinite(rms), rms, math.inf)
+
+
+def _prefit_view_rms(views: list[_View], size: tuple[int, int]) -> tuple[_Fit, np.ndarray] | None:
+    """A pinhole (f, k1) pre-fit and each view's RMS (px) under it, its pose found alone: a view of wrong or
+    random points stands out. Robust to such views: the start is the median of the views' own homography focal
+    lengths, and the (f, k1) fit leaves out the views more than 5x the median RMS under that start."""
+    w, h = size
+    fs = [f for f in (_focal_from_homographies([v], size) for v in views)
+          if f and 0.05 * max(w, h) < f < 50 * max(w, h)]
+    f0 = float(np.median(fs)) if fs else 0.9 * max(w, h)
+    K0 = np.array([[f0, 0, (w - 1) / 2], [0, f0, (h - 1) / 2], [0, 0, 1.0]])
+    r0 = _pnp_rms(views, K0, np.zeros(5))
+    fin = r0[np.isfinite(r0)]
+    keep = [v for v, r in zip(views, r0, strict=True) if fin.size and r <= 5 * float(np.median(fin))]
+    try:
+        pre = _initial_guess(keep if len(keep) >= 3 else views, size, f0)
+    except IntrinsicsError:
+        return None
+    return pre, _pnp_rms(views, pre.K, pre.D)
+
+
 def _find_refused_fisheye_view(views: list[_View], size: tuple[int, int], start: _Fit | None,
                                err: Exception | None) -> tuple[int, str]:
-    """The solver failed without naming a view: find the view whose pose it cannot initialise alone.
+    """The solver failed without naming a view: find the view it cannot use.
 
-    Each view gets the solver's own pose initialisation with the intrinsics held fixed; the first view
-    that fails is the culprit. Failing that, the view with the least spread of points is blamed.
+    1. Each view gets the solver's own pose initialisation with the intrinsics held fixed; the first view
+       that fails is the culprit.
+    2. Else the views are ranked by their RMS under a pinhole pre-fit of all views (:func:`_prefit_view_rms`;
+       ties: the least spread of points first) and the fisheye fit is tried without each of the first
+       ``_MAX_DROP_TRIES`` in turn: the first view whose removal lets it succeed is the culprit.
+    3. Failing that (several bad views: they go one at a time), the first-ranked view is blamed.
     """
     w, h = size
     K = start.K if start is not None else np.array([[max(w, h) / 2, 0, (w - 1) / 2], [0, max(w, h) / 2, (h - 1) / 2],
@@ -253,10 +297,25 @@ def _find_refused_fisheye_view(views: list[_View], size: tuple[int, int], start:
                         flags=fixed, criteria=(cv2.TERM_CRITERIA_COUNT, 1, 0))
         except cv2.error as e:
             return i, f"the fisheye solver cannot find this view's pose ({_cv_message(e)})"
-    spreads = [np.linalg.svd(v.uv - v.uv.mean(0), compute_uv=False)[-1] for v in views]
+    spreads = np.array([np.linalg.svd(v.uv - v.uv.mean(0), compute_uv=False)[-1] for v in views])
     why = f" ({_cv_message(err)})" if err is not None else ""
-    return int(np.argmin(spreads)), ("the fisheye solver failed with this view among the others" + why
-                                     + " and it has the least spread of points; dropped")
+    pre = _prefit_view_rms(views, size)
+    if pre is None:
+        return int(np.argmin(spreads)), ("the fisheye solver failed with this view among the others" + why
+                                         + " and it has the least spread of points; dropped")
+    fit0, rms = pre
+    order = [int(i) for i in np.lexsort((spreads, -rms))]
+    med = float(np.median(rms[np.isfinite(rms)])) if np.isfinite(rms).any() else math.inf
+    under = f"its RMS under a pinhole pre-fit of all views is {rms[order[0]]:.2f} px (median view {med:.2f} px)"
+    for i in order[:_MAX_DROP_TRIES]:
+        try:
+            fit = _fisheye_calibrate(views[:i] + views[i + 1:], size, fit0.K, fit0.D)
+        except cv2.error:
+            continue
+        if math.isfinite(fit.rms):
+            under = f"its RMS under a pinhole pre-fit of all views is {rms[i]:.2f} px (median view {med:.2f} px)"
+            return i, f"the fisheye solver failed with this view{why} and fits without it; {under}"
+    return order[0], f"the fisheye solver failed with this view among the others{why}; {under}; dropped"
 
 
 def _fit_failed_view(refused: list[tuple[int, str]]) -> tuple[_Fit, list[tuple[int, str]]]:
