@@ -126,12 +126,12 @@ def test_two_fisheye_cameras(fisheye_rig):
     rig, pairs = fisheye_rig
     s = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board, method="stereo")
     assert s.method == "stereo" and s.candidates["stereo"]["available"]
-    assert rot_err_deg(s.R, rig.R) < 0.0025 and np.linalg.norm(s.t - rig.t) < 0.053e-3  # measured 0.0017 deg, 0.035 mm
+    assert rot_err_deg(s.R, rig.R) < 0.0023 and np.linalg.norm(s.t - rig.t) < 0.051e-3  # measured 0.0015 deg, 0.034 mm
     r = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board)
     assert set(r.candidates) == {"stereo", "joint"} and all(c["available"] for c in r.candidates.values())
     assert all(c["check_on"] == "4-fold cross-validation" and c["check_rms_px"] < 0.21  # measured 0.143 both
                for c in r.candidates.values())
-    assert rot_err_deg(r.R, rig.R) < 0.0027 and np.linalg.norm(r.t - rig.t) < 0.053e-3  # measured 0.0017-0.0018, 0.035
+    assert rot_err_deg(r.R, rig.R) < 0.0027 and np.linalg.norm(r.t - rig.t) < 0.051e-3  # measured <= 0.0018, 0.034 mm
 
 
 def test_two_fisheye_cameras_fall_back_to_joint(fisheye_rig):
@@ -155,8 +155,7 @@ def test_equal_size_views_are_interleaved_parts():
         X = np.arange(base, base + n, dtype=float)[:, None] * np.ones(3)
         return X, X[:, :2] + 0.5, X[:, :2] - 0.5
 
-    # smallest view 45: parts of 45 keep 45 + 90 + 90 = 225 of 235 points; 22 would keep 220, 15 keep 225 (ties:
-    # the larger part wins)
+    # smallest view 45: parts of 45 keep 45 + 90 + 90 = 225 of 235 points (22 would keep 220, 20 keep 220)
     parts = _equal_size_views([view(45, 0), view(100, 1000), view(90, 2000)])
     assert [len(p[0]) for p in parts] == [45] * 5
     assert np.array_equal(parts[1][0][:3, 0], [1000, 1002, 1004]) and np.array_equal(parts[2][0][:3, 0], [1001, 1003,
@@ -168,3 +167,9 @@ def test_equal_size_views_are_interleaved_parts():
     parts = _equal_size_views([view(60, 0), *(view(90, 1000 * k) for k in (1, 2, 3))])
     assert {len(p[0]) for p in parts} == {30} and len(parts) == 2 + 3 * 3
     assert len(_equal_size_views([view(10, 0), view(39, 100)])) == 1 + 3  # below 20 points: never split further
+    # parts of exactly 20 (the least) keep all 160 points of 40 + 60 + 60; parts of 40 only 120
+    parts = _equal_size_views([view(40, 0), view(60, 1000), view(60, 2000)])
+    assert {len(p[0]) for p in parts} == {20} and len(parts) == 2 + 3 + 3
+    # never larger than the smallest view (every view keeps a part), though parts of 21 would keep more points here
+    parts = _equal_size_views([view(20, 0), *(view(21, 100 * k) for k in range(1, 22))])
+    assert {len(p[0]) for p in parts} == {20} and len(parts) == 22

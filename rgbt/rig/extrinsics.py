@@ -54,13 +54,12 @@ def _equal_size_views(views: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]
 
     ``cv2.fisheye.stereoCalibrate`` (OpenCV <= 5.1, opencv#21748) reads every view as having the first view's
     point count. A view of N points becomes ``N // m`` interleaved parts (every k-th point, so each part still
-    spans the board), each its own board pose. ``m`` is the smallest view's size or a divisor of it of at
-    least ``min_part`` points, whichever keeps the most points (parts of a few points fail OpenCV's pose start).
+    spans the board), each its own board pose. ``m``, from ``min_part`` points (parts of a few points fail
+    OpenCV's pose start) up to the smallest view's size, keeps the most points (ties: the larger parts).
     """
     sizes = np.array([len(v[0]) for v in views])
     n0 = int(sizes.min())
-    cands = [n0] + [n0 // k for k in range(2, 9) if n0 // k >= min_part]
-    m = max(cands, key=lambda c: (int((sizes // c).sum()) * c, c))
+    m = max(range(min(n0, min_part), n0 + 1), key=lambda c: (int((sizes // c).sum()) * c, c))
     out = []
     for X, a, b in views:
         k = len(X) // m
@@ -269,7 +268,8 @@ def solve_extrinsics(pairs: Sequence[PairPoints], rgb: CameraModel, thermal: Cam
        so no threshold has to be guessed up front). After refinement a pair is an inlier when its
        prediction error is at most ``max(outlier_px, 3 × median)``; repeated until the set is stable.
     3. Candidates on the inliers: ``"stereo"`` = ``cv2.stereoCalibrate`` with ``CALIB_FIX_INTRINSIC``
-       (common points only; both cameras must be pinhole or both fisheye) and ``"joint"`` = a joint
+       (common points only; both cameras must be pinhole or both fisheye; where OpenCV fails, e.g. fisheye
+       views of 4 points, the candidate is unavailable with OpenCV's reason) and ``"joint"`` = a joint
        Huber least squares over R, t and every board pose using all points of each camera
        (:func:`_joint_refine`). ``method="auto"`` keeps the candidate that predicts unseen pairs better:
        the ``check`` pairs when given, else a k-fold cross-validation over the inlier pairs. The measure
