@@ -79,6 +79,14 @@ def _integer_reduction(input_size: tuple[int, int], full_size: tuple[int, int]) 
     return None
 
 
+def _ceil_reduction(input_size: tuple[int, int], full_size: tuple[int, int]) -> int | None:
+    """The integer ``s >= 1`` with ``input = ceil(full / s)`` on both axes, else None; of several (tiny images),
+    the smallest, which is the one nearest the size ratio (``w / W >= 1 / s`` for each). Sizes are positive."""
+    (w, h), (W, H) = input_size, full_size
+    s = max(-(-W // w), -(-H // h))  # ceil(W / s) <= w  <=>  s >= W / w
+    return s if (-(-W // s), -(-H // s)) == (w, h) else None
+
+
 def input_scale(input_size: tuple[int, int], full_size: tuple[int, int],
                 scale: float | tuple[float, float] | None = None, *,
                 reduced_only: bool = False) -> tuple[float, float]:
@@ -93,18 +101,23 @@ def input_scale(input_size: tuple[int, int], full_size: tuple[int, int],
     enlarged or arbitrarily resampled image (a 30000x24000 file for a 640x512 calibration) is refused.
 
     Raises:
-        WarpInputError: the aspect ratio differs from the calibrated image's (a rotated or cropped input), or
-            with ``reduced_only`` the size is not the calibrated one nor an exact reduction of it.
+        WarpInputError: the aspect ratio differs from the calibrated image's (a rotated or cropped input), with
+            ``reduced_only`` the size is not the calibrated one nor an exact reduction of it, or either size has
+            no pixels on an axis (without an explicit ``scale``). It is a ``ValueError``.
     """
     w, h = input_size
     W, H = full_size
     if scale is not None:
         sx, sy = (scale, scale) if isinstance(scale, (int, float)) else scale
         return float(sx), float(sy)
+    if w < 1 or h < 1:
+        raise WarpInputError(f"input image is {w}x{h}: an image needs at least one pixel on each axis")
+    if W < 1 or H < 1:
+        raise WarpInputError(f"the calibrated image is {W}x{H}: it needs at least one pixel on each axis")
     if (w, h) == (W, H):
         return 1.0, 1.0
-    s = round(W / w) if w > 0 else 0
-    if s >= 1 and math.ceil(W / s) == w and math.ceil(H / s) == h:
+    s = _ceil_reduction((w, h), (W, H))
+    if s is not None:
         return 1.0 / s, 1.0 / s
     sx, sy = w / W, h / H
     if abs(sx / sy - 1.0) > 0.01:
@@ -169,8 +182,11 @@ def grid_from_map_fast(pts: torch.Tensor, ok: torch.Tensor, input_size: tuple[in
     b = torch.tensor([(0.5 * sx - 0.5) * gx - 1.0, (0.5 * sy - 0.5) * gy - 1.0], dtype=pts.dtype)
     grid = torch.addcmul(b, pts, a)
     gu, gv = grid[..., 0], grid[..., 1]
+    # input pixel -1e-6 .. (w - 1) + 1e-6 in grid units; a 1-pixel-wide axis (grid -1 at its only centre) ends there
     lu, lv = 1.0 + 1e-6 * gx, 1.0 + 1e-6 * gy
-    inside = (gu >= -lu) & (gu <= lu) & (gv >= -lv) & (gv <= lv)
+    hu = lu if w > 1 else -1.0 + 1e-6 * gx
+    hv = lv if h > 1 else -1.0 + 1e-6 * gy
+    inside = (gu >= -lu) & (gu <= hu) & (gv >= -lv) & (gv <= hv)
     return grid[None].to(device=device, dtype=dtype), (ok & inside).to(device)
 
 

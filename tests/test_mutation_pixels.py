@@ -108,6 +108,41 @@ def test_input_scale_refusals_and_exact_cases():
     assert _integer_reduction((213, 170), (641, 512)) == 3  # floor on both axes
 
 
+def test_input_scale_of_tiny_reductions_and_empty_images():
+    # ceil(10 / 3) = 4 on both axes: 1/3 exactly (``round(10 / 4) = 2`` used to miss it and give the ratio 0.4)
+    assert input_scale((4, 4), (10, 10)) == (1 / 3, 1 / 3)
+    assert input_scale((4, 3), (10, 9), reduced_only=True) == (1 / 3, 1 / 3)
+    # ceil(12 / s) = 2 for s = 6..11: the s nearest the size ratio (6), not the first search hit
+    assert input_scale((2, 2), (12, 12)) == (1 / 6, 1 / 6)
+    assert input_scale((3, 3), (9, 9)) == (1 / 3, 1 / 3) and input_scale((5, 5), (9, 9)) == (0.5, 0.5)
+    for bad in ((0, 0), (0, 5), (5, 0), (-1, 4)):
+        with pytest.raises(WarpInputError, match=rf"input image is {bad[0]}x{bad[1]}: an image needs at least one"):
+            input_scale(bad, (640, 512))
+    for full in ((0, 512), (640, 0)):
+        with pytest.raises(WarpInputError, match=rf"the calibrated image is {full[0]}x{full[1]}: it needs"):
+            input_scale((5, 5), full)
+    assert input_scale((1, 1), (1, 1)) == (1.0, 1.0) and input_scale((1, 1), (2, 1)) == (0.5, 0.5)
+    assert issubclass(WarpInputError, ValueError)
+
+
+def test_ceil_reduction_is_an_exact_factor():
+    # exhaustive on small sizes: an s with ceil(W / s) = w and ceil(H / s) = h whenever one exists (the one nearest
+    # the size ratio), else None
+    from rgbt.pixels import _ceil_reduction
+
+    for W, H in ((7, 5), (10, 10), (12, 9), (31, 17), (1, 1), (1, 6)):
+        for w in range(1, W + 2):
+            for h in range(1, H + 2):
+                ok = [s for s in range(1, 2 * (W + H)) if (w, h) == (-(-W // s), -(-H // s))]
+                got = _ceil_reduction((w, h), (W, H))
+                if not ok:
+                    assert got is None, (w, h, W, H)
+                    continue
+                assert got in ok or got >= max(W, H) and (w, h) == (1, 1), (w, h, W, H, got)
+                ratio = 2 / (w / W + h / H)
+                assert abs(got - ratio) <= min(abs(k - ratio) for k in ok) + 0.5, (w, h, W, H, got)
+
+
 def test_integer_reduction_is_the_first_exact_factor():
     # exhaustive on small sizes: the smallest s >= 1 with w in {floor, ceil}(W / s) and h likewise, else None
     for W, H in ((7, 5), (12, 9), (31, 17)):
@@ -131,15 +166,28 @@ def test_inside_tolerance_is_a_millionth_of_a_pixel():
 
 
 def test_fused_grid_of_a_one_pixel_wide_input():
+    # a 1-pixel-wide (or -high) input: both grids count only its one pixel centre (+- 1e-6 px) as inside on that
+    # axis (the fused test used to count up to 1 px past it: its grid unit there is 2 / max(w - 1, 1) = 2)
     from rgbt.pixels import grid_from_map, grid_from_map_fast
 
-    pts = torch.tensor([[[0.0, 0.0], [0.0, 2.0], [0.3, 4.0]]], dtype=torch.float64)
+    pts = torch.tensor([[[0.0, 0.0], [0.0, 2.0], [0.3, 4.0], [0.5e-6, 1.0], [1.5e-6, 1.0], [-0.5e-6, 1.0],
+                         [-1.5e-6, 1.0], [1.0, 1.0], [1.0 + 0.5e-6, 1.0]]], dtype=torch.float64)
     ok = torch.ones(pts.shape[:2], dtype=torch.bool)
+    want = [[True, True, False, True, False, True, False, False, False]]
     for size in ((1, 5), (5, 1)):
         p = pts if size == (1, 5) else pts.flip(-1)
         g1, in1 = grid_from_map(p, ok, size, (1.0, 1.0), torch.device("cpu"), torch.float64)
         g2, in2 = grid_from_map_fast(p, ok, size, (1.0, 1.0), torch.device("cpu"), torch.float64)
         np.testing.assert_allclose(g2.numpy(), g1.numpy(), atol=1e-12)
-        assert in1.tolist() == [[True, True, False]]
-        # (the fused test counts up to 1 px past a 1-pixel-wide input as inside: its grid unit is 2 / max(w - 1, 1))
-        assert in2.tolist()[0][:2] == [True, True]
+        assert in1.tolist() == want and in2.tolist() == want, size
+        # a 1/2 reduction of a 2-pixel-wide image: full-res u = 0.5 is the reduced pixel's centre
+        q = p * 2 + 0.5
+        _, in3 = grid_from_map(q, ok, size, (0.5, 0.5), torch.device("cpu"), torch.float64)
+        _, in4 = grid_from_map_fast(q, ok, size, (0.5, 0.5), torch.device("cpu"), torch.float64)
+        assert in3.tolist() == in4.tolist() == want, size
+    # 2 pixels wide: both pixel centres (0 and 1) are inside, 1 + 2e-6 is not
+    two = torch.tensor([[[0.0, 0.0], [1.0, 1.0], [1.0 + 2e-6, 1.0]]], dtype=torch.float64)
+    for size, q in (((2, 2), two), ((2, 2), two.flip(-1))):
+        _, in5 = grid_from_map_fast(q, torch.ones(1, 3, dtype=torch.bool), size, (1.0, 1.0), torch.device("cpu"),
+                                    torch.float64)
+        assert in5.tolist() == [[True, True, False]]
