@@ -87,7 +87,12 @@ def test_calibrate_seed_and_holdout_decide_the_held_out_pairs(tiny, tmp_path):
     a, b, c, d = (tmp_path / f"{n}.json" for n in "abcd")
     assert _calibrate(tiny, a, "--seed", "1", "--holdout", "0.5") == 0
     assert _calibrate(tiny, b, "--seed", "1", "--holdout", "0.5") == 0
-    assert _load(a) == _load(b)
+    one, two = _load(a), _load(b)
+    # each file names its own sidecar (a.errors.json, b.errors.json); everything else, and the sidecars, equal
+    assert one["errors"].pop("details") == "a.errors.json" and two["errors"].pop("details") == "b.errors.json"
+    side_a, side_b = _load(tmp_path / "a.errors.json"), _load(tmp_path / "b.errors.json")
+    assert side_a.pop("calibration") == "a.json" and side_b.pop("calibration") == "b.json"  # and back
+    assert one == two and side_a == side_b
     assert _calibrate(tiny, c, "--seed", "2", "--holdout", "0.5") == 0
     held = {k: _load(p)["errors"]["holdout"] for k, p in (("a", a), ("c", c))}
     assert held["a"]["seed"] == 1 and held["c"]["seed"] == 2
