@@ -32,6 +32,7 @@ import numpy as np
 from rgbt.board import Board, load_board
 from rgbt.calibration import CameraModel
 from rgbt.detect import detect_file
+from rgbt.detect.points.chessboard import _local_contrast
 from rgbt.intrinsics import calibrate_camera
 from rgbt.intrinsics.circle_grid import calibrate_circle_grid
 from rgbt.io import read_thermal
@@ -77,6 +78,25 @@ class Row:
     ok: bool | None = None
     note: str = ""
     values: dict[str, Any] = field(default_factory=dict)
+
+
+
+# OpenCV's own X-corner detector at its most accurate: the reference scripts/compare_chessboard_sb.py and
+# tests/test_realdata_chessboard_sb.py compare rgbt's chessboard corners with
+SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+
+
+def sb_corners(u8: np.ndarray, board: Any) -> tuple[np.ndarray, tuple[int, int]] | None:
+    """``findChessboardCornersSB(ACCURACY)``'s corners (N, 2) and the (cols, rows) it found, on the image or its
+    contrast-equalised copy, for the board or a board one row or column smaller (partial views); None if not."""
+    sizes = [(board.cols, board.rows), (board.cols - 1, board.rows), (board.cols, board.rows - 1),
+             (board.cols - 1, board.rows - 1)]
+    for img in (u8, _local_contrast(u8)):
+        for s in sizes:
+            ok, p = cv2.findChessboardCornersSB(img, s, flags=SB_FLAGS)
+            if ok:
+                return p.reshape(-1, 2).astype(np.float64), s
+    return None
 
 
 def default_data_dir() -> Path:

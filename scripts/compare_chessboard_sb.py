@@ -34,14 +34,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.realdata import board_for, default_data_dir  # noqa: E402
+from benchmarks.realdata import board_for, default_data_dir, sb_corners  # noqa: E402
 from rgbt.detect import detect_file  # noqa: E402
 from rgbt.detect.files import read_for_detection  # noqa: E402
-from rgbt.detect.points.chessboard import _local_contrast  # noqa: E402
 from rgbt.detect.preprocess import prepare  # noqa: E402
 from rgbt.utils import list_images, to_gray  # noqa: E402
 
-SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
 VIMS = "vimslab_thermal_rgb_checkerboard"
 SEAN = "sean85914_realsense_thermal_pair"
 MRT = "mrt_thermal_coded_checkerboard"
@@ -55,16 +53,6 @@ CAMERAS = {  # short set name -> (set folder, [(label, image files relative to t
 }
 
 
-def sb_corners(u8: np.ndarray, board: Any) -> tuple[np.ndarray, tuple[int, int]] | None:
-    """SB's corners (N, 2) and the (cols, rows) it found, on the image or its contrast-equalised copy."""
-    sizes = [(board.cols, board.rows), (board.cols - 1, board.rows), (board.cols, board.rows - 1),
-             (board.cols - 1, board.rows - 1)]
-    for img in (u8, _local_contrast(u8)):
-        for s in sizes:
-            ok, p = cv2.findChessboardCornersSB(img, s, flags=SB_FLAGS)
-            if ok:
-                return p.reshape(-1, 2).astype(np.float64), s
-    return None
 
 
 def classic_corners(u8: np.ndarray, start: np.ndarray) -> np.ndarray:

@@ -428,8 +428,9 @@ def _run_child(module: str, tree: ast.Module | None, m: Mutant | None, tests: li
             # unraisable-exception plugin (a gc.collect of the whole torch heap, 4 s): ~0.5 s of overhead; the
             # project's addopts (xdist workers, coverage) off: their plugins are not loaded here
             os.environ["PYTEST_DISABLE_PLUGIN_AUTOLOAD"] = "1"
-            rc = int(pytest.main([*tests, "-x", "-q", "-o", "addopts=", "-p", "no:cacheprovider", "-p", "no:unraisableexception",
-                                  "-p", "no:threadexception", "--assert=plain", "--no-header",
+            rc = int(pytest.main([*tests, "-x", "-q", "-o", "addopts=", "-p", "no:cacheprovider",
+                                  "-p", "no:unraisableexception", "-p", "no:threadexception",
+                                  "--assert=plain", "--no-header",
                                   "-W", "ignore::pytest.PytestAssertRewriteWarning"]))
         except BaseException:  # noqa: BLE001 - any crash of the child counts as a killed mutant
             rc = 98

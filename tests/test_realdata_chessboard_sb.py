@@ -32,17 +32,15 @@ import cv2
 import numpy as np
 import pytest
 
-from benchmarks.realdata import board_for, default_data_dir
+from benchmarks.realdata import board_for, default_data_dir, sb_corners
 from rgbt.detect import detect_file
 from rgbt.detect.files import read_for_detection
-from rgbt.detect.points.chessboard import _local_contrast
 from rgbt.detect.preprocess import prepare
 from rgbt.utils import list_images, to_gray
 
 DATA = default_data_dir()
 VIMS = "vimslab_thermal_rgb_checkerboard"
 SEAN = "sean85914_realsense_thermal_pair"
-_SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
 
 
 def _need(name: str) -> Path:
@@ -52,17 +50,6 @@ def _need(name: str) -> Path:
     return folder
 
 
-def _sb(u8: np.ndarray, board) -> tuple[np.ndarray, tuple[int, int]] | None:
-    """SB's corners on the image or its contrast-equalised copy, for the board or a board one row or
-    column smaller (partial views)."""
-    sizes = [(board.cols, board.rows), (board.cols - 1, board.rows), (board.cols, board.rows - 1),
-             (board.cols - 1, board.rows - 1)]
-    for img in (u8, _local_contrast(u8)):
-        for s in sizes:
-            ok, p = cv2.findChessboardCornersSB(img, s, flags=_SB_FLAGS)
-            if ok:
-                return p.reshape(-1, 2).astype(np.float64), s
-    return None
 
 
 def _compare(files: list[Path], board, camera: str) -> dict:
@@ -72,7 +59,7 @@ def _compare(files: list[Path], board, camera: str) -> dict:
         d = detect_file(f, board, camera=camera, polarity="normal")
         img, cam, _ = read_for_detection(f, camera)
         u8 = prepare(to_gray(img), cam, False, bool(d.info.get("flatten", False)))
-        got = _sb(u8, board)
+        got = sb_corners(u8, board)
         if got is None or len(d) == 0:
             continue
         q, s = got

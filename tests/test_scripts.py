@@ -16,13 +16,16 @@ import subprocess
 import sys
 
 import cv2
+import numpy as np
 import pytest
 import torch
 from helpers import REPO, realdata_path
 
 SCRIPTS = REPO / "scripts"
 EXPECTED = {"benchmark.py", "benchmark_geometry.py", "build_dataset.py", "geometry_truth.py", "memcheck.py",
-            "prepare_calibration.py", "train_segmentation.py", "validate_real.py"}
+            "prepare_calibration.py", "train_segmentation.py", "validate_real.py",
+            # tested in tests/test_plant_bugs.py, tests/test_mutation_check_script.py and below
+            "plant_bugs.py", "mutation_check.py", "compare_chessboard_sb.py"}
 
 
 def _env() -> dict[str, str]:
@@ -131,3 +134,37 @@ def test_train_segmentation_on_the_export_folders(data, tmp_path, caplog, one_to
     state = torch.load(out / "model.pt", weights_only=True)
     assert state and all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point())
     assert "loss fell: first step" in caplog.text and "model: TinySegNet(classes=5, width=8)" in caplog.text
+
+
+def _chessboard_view(H: np.ndarray, cols: int, rows: int, sq: int = 40, size=(640, 480)) -> np.ndarray:
+    """A (rows+1)×(cols+1)-square chessboard (inner corners cols × rows) warped by H, white margin, blur, noise."""
+    board = np.full(((rows + 3) * sq, (cols + 3) * sq), 255, np.uint8)
+    for r in range(rows + 1):
+        for c in range(cols + 1):
+            if (r + c) % 2 == 0:
+                board[(r + 1) * sq:(r + 2) * sq, (c + 1) * sq:(c + 2) * sq] = 30
+    img = cv2.warpPerspective(board, H, size, flags=cv2.INTER_AREA, borderValue=128)
+    img = cv2.GaussianBlur(img, (0, 0), 0.8)
+    return np.clip(img + np.random.default_rng(0).normal(0, 1.5, img.shape), 0, 255).astype(np.uint8)
+
+
+def test_compare_chessboard_sb_on_synthetic_views(tmp_path):
+    """compare_chessboard_sb.py's row on four warped synthetic chessboards: every view found by rgbt and by SB,
+    the two within a fraction of a pixel, and all three calibrations (SB, rgbt, classic) reported."""
+    from rgbt.board import Board
+
+    mod = runpy.run_path(str(SCRIPTS / "compare_chessboard_sb.py"))
+    board = Board(rows=5, cols=7, type="chessboard", square_size_m=0.03)
+    files = []
+    for k, (a, b, s) in enumerate([(0.0006, 0.0, 1.0), (-0.0005, 0.0003, 0.9), (0.0, -0.0006, 1.1),
+                                   (0.0004, 0.0004, 0.95)]):
+        H = np.array([[s, 0.05 * k, 120.0 + 10 * k], [-0.04 * k, s, 80.0], [a, b, 1.0]])
+        p = tmp_path / f"view{k}.png"
+        cv2.imwrite(str(p), _chessboard_view(H, board.cols, board.rows))
+        files.append(p)
+    row = mod["compare_camera"](files, board, "rgb")
+    assert row["views"] == row["sb_views"] == 4 and row["corners"] == 4 * 35, row
+    assert row["vs_sb_median"] < 0.3 and row["over_1px"] == 0, row
+    for name in ("sb", "ours", "classic"):
+        assert row[name]["rms"] < 1.0 and row[name]["fx"] > 0, (name, row[name])
+    assert "synthetic" in mod["format_rows"]([("synthetic", row)])  # the table has the row
