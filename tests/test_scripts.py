@@ -164,7 +164,7 @@ def test_compare_chessboard_sb_on_synthetic_views(tmp_path):
         files.append(p)
     row = mod["compare_camera"](files, board, "rgb")
     assert row["views"] == row["sb_views"] == 4 and row["corners"] == 4 * 35, row
-    assert row["vs_sb_median"] < 0.3 and row["over_1px"] == 0, row
-    for name in ("sb", "ours", "classic"):
-        assert row[name]["rms"] < 1.0 and row[name]["fx"] > 0, (name, row[name])
+    assert row["vs_sb_median"] < 0.14 and row["over_1px"] == 0, row  # measured 0.091 px (max 0.33)
+    for name, rms in (("sb", 0.212), ("ours", 0.172), ("classic", 0.178)):  # measured calibration RMS
+        assert row[name]["rms"] < 1.5 * rms and abs(row[name]["fx"] / 199.6 - 1) < 0.01, (name, row[name])
     assert "synthetic" in mod["format_rows"]([("synthetic", row)])  # the table has the row
