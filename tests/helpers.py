@@ -860,3 +860,23 @@ def project_by_hand(cam: CameraModel, X_cam: np.ndarray) -> np.ndarray:
         yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     K = cam.K
     return np.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], axis=1)
+
+
+# --- geometry per sample: a DJI-named drone flight of ground scenes -------------------------------------------
+from rgbt.synthetic_ground import ground_scene, write_ground_scene  # noqa: E402 - this block's own import
+
+
+def write_drone_flight(rig, root: Path, poses, yaw_step_deg: float) -> tuple[Path, list]:
+    """DJI-named ground pairs ``rgb/DJI_000i_W.JPG`` + ``thermal/DJI_000i_T.png`` with XMP, one per
+    (altitude, pitch, roll) in ``poses`` (yaw i × ``yaw_step_deg``), plus ``DJI_0009`` at 20 m nadir without any
+    metadata; the calibration at 30 m. Returns (calibration path, the scenes of ``poses``)."""
+    (root / "rgb").mkdir(parents=True, exist_ok=True)
+    (root / "thermal").mkdir(parents=True, exist_ok=True)
+    scenes = []
+    for i, (alt, pitch, roll) in enumerate(poses):
+        s = ground_scene(rig, alt, pitch, roll, yaw_step_deg * i, seed=i)
+        write_ground_scene(s, root / "rgb" / f"DJI_000{i}_W.JPG", root / "thermal" / f"DJI_000{i}_T.png")
+        scenes.append(s)
+    s = ground_scene(rig, 20.0, -90.0, seed=9)
+    write_ground_scene(s, root / "rgb" / "DJI_0009_W.JPG", root / "thermal" / "DJI_0009_T.png", xmp_in=())
+    return save_calibration(rig.calibration(30.0), root / "calibration.json"), scenes

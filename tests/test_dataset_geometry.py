@@ -8,13 +8,13 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from helpers import geometry_rig, rms_of, truth_errors
+from helpers import geometry_rig, rms_of, truth_errors, write_drone_flight
 from PIL import Image
 
 from rgbt.calibration import save_calibration
 from rgbt.dataset import RGBTDataset, RGBTPair, read_rgb
 from rgbt.errors import DatasetError
-from rgbt.synthetic_ground import ground_scene, two_plane_scene, write_ground_scene, write_two_plane_scene
+from rgbt.synthetic_ground import ground_scene, two_plane_scene, write_two_plane_scene
 from rgbt.warp import RGBTWarp
 
 POSES = [(9.0, -40.0, 2.0), (14.0, -65.0, -3.0)]
@@ -30,16 +30,7 @@ def drone(tmp_path_factory):
     """Two DJI-named ground pairs with XMP and one pair without any metadata; the calibration file."""
     rig = geometry_rig(rgb_size=(640, 480), thermal_size=(320, 256))
     root = tmp_path_factory.mktemp("drone")
-    (root / "rgb").mkdir()
-    (root / "thermal").mkdir()
-    scenes = []
-    for i, (alt, pitch, roll) in enumerate(POSES):
-        s = ground_scene(rig, alt, pitch, roll, 10.0 * i, seed=i)
-        write_ground_scene(s, root / "rgb" / f"DJI_000{i}_W.JPG", root / "thermal" / f"DJI_000{i}_T.png")
-        scenes.append(s)
-    s = ground_scene(rig, 20.0, -90.0, seed=9)
-    write_ground_scene(s, root / "rgb" / "DJI_0009_W.JPG", root / "thermal" / "DJI_0009_T.png", xmp_in=())
-    cal = save_calibration(rig.calibration(30.0), root / "calibration.json")
+    cal, scenes = write_drone_flight(rig, root, POSES, 10.0)
     return root, cal, scenes
 
 

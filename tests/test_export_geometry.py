@@ -11,7 +11,7 @@ import struct
 
 import numpy as np
 import pytest
-from helpers import geometry_rig
+from helpers import geometry_rig, write_drone_flight
 from PIL import Image
 
 import rgbt.export.encode as encode
@@ -20,7 +20,7 @@ from rgbt.cli import main
 from rgbt.dataset import RGBTDataset
 from rgbt.errors import ExportError
 from rgbt.export import export_dataset, iter_shards, read_manifest
-from rgbt.synthetic_ground import ground_scene, two_plane_scene, write_ground_scene, write_two_plane_scene
+from rgbt.synthetic_ground import two_plane_scene, write_two_plane_scene
 
 POSES = [(9.0, -40.0, 2.0), (12.0, -55.0, -3.0), (14.0, -65.0, 1.0)]
 MIN_SCORE = 0.85
@@ -45,17 +45,9 @@ def drone(tmp_path_factory):
     distance_m, plane_normal) with each pair's true plane, one pair at half its distance, the 2 px pair."""
     rig = geometry_rig(rgb_size=(640, 480), thermal_size=(320, 256))
     root = tmp_path_factory.mktemp("export_geometry")
-    for d in ("rgb", "thermal", "bad"):
-        (root / d).mkdir()
-    scenes = []
-    for i, (alt, pitch, roll) in enumerate(POSES):
-        s = ground_scene(rig, alt, pitch, roll, 15.0 * i, seed=i)
-        write_ground_scene(s, root / "rgb" / f"DJI_000{i}_W.JPG", root / "thermal" / f"DJI_000{i}_T.png")
-        scenes.append(s)
-    s = ground_scene(rig, 20.0, -90.0, seed=9)
-    write_ground_scene(s, root / "rgb" / "DJI_0009_W.JPG", root / "thermal" / "DJI_0009_T.png", xmp_in=())
+    cal, scenes = write_drone_flight(rig, root, POSES, 15.0)
+    (root / "bad").mkdir()
     Image.fromarray(_shifted(scenes[2].thermal, 2)).save(root / "bad" / "DJI_0002_T_shift2.png")
-    cal = save_calibration(rig.calibration(30.0), root / "calibration.json")
     rows = []
     for i, sc in enumerate(scenes):
         p = sc.planes[0]
