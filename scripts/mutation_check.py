@@ -56,8 +56,11 @@ MODULE_TESTS: dict[str, list[str]] = {
     "rgbt/calibration.py": ["tests/test_properties_calibration.py", "tests/test_calibration.py"],
     "rgbt/board/symmetry.py": ["tests/test_properties_board.py", "tests/test_board_symmetry.py"],
     "rgbt/board/layout.py": ["tests/test_properties_board.py", "tests/test_board_layout.py"],
+    # the warp
     "rgbt/warp.py": ["tests/test_warp.py", "tests/test_warp_plane.py"],
+    # the intrinsics solver
     "rgbt/intrinsics/fit.py": ["tests/test_intrinsics_fit.py"],
+    # detection refinement
     "rgbt/detect/refine.py": ["tests/test_detect_refine.py"],
     "rgbt/detect/edges.py": ["tests/test_detect_refine.py"],
     "rgbt/detect/template.py": ["tests/test_detect_refine.py"],
@@ -169,6 +172,22 @@ EQUIVALENT: dict[str, str] = {
     "rgbt/board/symmetry.py::symmetry_perms::lookup = {tuple(np.round((p - c) / unit).astype(np.int64)): int(k) "
     "for p, k in zip(xy, keys, strict=True)}::104::True -> False": _STRICT,
 }
+
+# --- equivalent survivors: rgbt/rig/extrinsics.py, pixels.py, paper.py, export ---
+EQUIVALENT.update({
+})
+
+# --- equivalent survivors: rgbt/warp.py ---
+EQUIVALENT.update({
+})
+
+# --- equivalent survivors: rgbt/intrinsics/fit.py ---
+EQUIVALENT.update({
+})
+
+# --- equivalent survivors: rgbt/detect/refine.py, edges.py, template.py ---
+EQUIVALENT.update({
+})
 
 _CMP_FLIP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
              ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is, ast.In: ast.NotIn, ast.NotIn: ast.In}
