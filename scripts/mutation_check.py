@@ -174,7 +174,58 @@ EQUIVALENT: dict[str, str] = {
 }
 
 # --- equivalent survivors: rgbt/rig/extrinsics.py, pixels.py, paper.py, export ---
+# checked with a script that swaps each mutant in and compares solve_extrinsics' R, t with the unmutated ones on 5
+# rigs (3 radtan seeds, two fisheye, a rational thermal lens) x 3 methods (stereo, joint, auto)
+_CRIT = ("OpenCV's stopping rule: stereoCalibrate stops on its own convergence test well before 200 iterations and "
+         "below the 1e-12 step; R, t are bit-identical with 201 / 2e-12 on the 5 checked rigs x 3 methods")
+_FD = ("the finite-difference step only steers the Levenberg-Marquardt path, not the minimum (that is set by the "
+       "residuals): a step up to 2x larger, or 1e-7 / max(1, |x|) (board translations are 1-3 m), moves R by "
+       "<= 1.4e-10 and t by <= 4e-10 m on the 5 checked rigs x 3 methods (tests resolve 1e-5 m)")
+_FD_RIG = ("the rig's rotation vector (< 1 rad) and baseline (< 1 m) make max(1, |x|) = 1, so 1e-7 * 1 and 1e-7 / 1 "
+           "are the same step (bit-identical R, t on the 5 checked rigs)")
+_NONEMPTY = ("unreachable: the re-selected set always holds every inlier at or below the inliers' median (at least "
+             "one pair, and both of two since e <= 3 x their mean), so new.sum() is 0 never and 1 only with a single "
+             "pair, where new equals inl and the loop has stopped on the first test already")
+_EXT = "rgbt/rig/extrinsics.py::"
 EQUIVALENT.update({
+    _EXT + "_stereo_calibrate::crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)::61::200 -> "
+    "201": _CRIT,
+    _EXT + "_stereo_calibrate::crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)::66::1e-12 "
+    "-> 2e-12": _CRIT,
+    _EXT + "_stereo_calibrate::obj = [X.reshape(1, -1, 3).astype(np.float64) for X, _, _ in parts]::33::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::p1 = [a.reshape(1, -1, 2).astype(np.float64) for _, a, _ in parts]::32::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::p2 = [b.reshape(1, -1, 2).astype(np.float64) for _, _, b in parts]::32::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::obj = [X.reshape(-1, 1, 3).astype(np.float64) for X, _, _ in views]::30::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::p1 = [a.reshape(-1, 1, 2).astype(np.float64) for _, a, _ in views]::29::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::p2 = [b.reshape(-1, 1, 2).astype(np.float64) for _, _, b in views]::29::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::flags = cv2.CALIB_FIX_INTRINSIC if n <= 5 else cv2.CALIB_FIX_INTRINSIC | "
+    "cv2.CALIB_RATIONAL_MODEL::47::<= -> < (#0)":
+        "5 radtan coefficients read as the rational model with k4 = k5 = k6 = 0 are the same lens (the "
+        "divisor is exactly 1): R, t bit-identical on the 3 radtan rigs",
+    _EXT + "_stereo_calibrate::flags = cv2.CALIB_FIX_INTRINSIC if n <= 5 else cv2.CALIB_FIX_INTRINSIC | "
+    "cv2.CALIB_RATIONAL_MODEL::52::5 -> 6":
+        "unreachable: n is 5, 8, 12 or 14 (CameraModel pads 4 coefficients to 5 or 8; OpenCV refuses to "
+        "project with 6 or 7, so no pair pose exists for such a camera)",
+    _EXT + "_joint_refine::for k in range(6):::23::6 -> 7":
+        "a 7th rig column perturbs pair 0's first pose parameter: its rows are overwritten by the per-pair "
+        "loop with the same step, every other pair's residuals are bit-identical, so their difference is the "
+        "0 already there",
+    _EXT + "_joint_refine::h = 1e-7 * max(1.0, abs(x[k]))::16::* -> /": _FD_RIG,
+    _EXT + "_joint_refine::h = 1e-7 * np.maximum(1.0, np.abs(x[cols]))::16::* -> /": _FD,
+    _EXT + "_joint_refine::h = 1e-7 * max(1.0, abs(x[k]))::16::1e-07 -> 2e-07": _FD,
+    _EXT + "_joint_refine::h = 1e-7 * np.maximum(1.0, np.abs(x[cols]))::16::1e-07 -> 2e-07": _FD,
+    _EXT + "_joint_refine::h = 1e-7 * max(1.0, abs(x[k]))::27::1.0 -> 2.0": _FD,
+    _EXT + "_joint_refine::h = 1e-7 * np.maximum(1.0, np.abs(x[cols]))::34::1.0 -> 2.0": _FD,
+    _EXT + "_robust_rig_pose::if np.array_equal(new, inl) or new.sum() < 1:::39::< -> <= (#0)": _NONEMPTY,
+    _EXT + "_robust_rig_pose::if np.array_equal(new, inl) or new.sum() < 1:::51::1 -> 0": _NONEMPTY,
+    _EXT + "_robust_rig_pose::if np.array_equal(new, inl) or new.sum() < 1:::51::1 -> 2": _NONEMPTY,
+    _EXT + "_robust_rig_pose::R, t, info = _joint_refine([pp for pp, k in zip(poses, inl, strict=True) if k], "
+    "rgb, thermal, R, t)::75::True -> False": _STRICT,
+    _EXT + "_candidates::np.random.default_rng(0).permutation(len(used)), min(4, len(used) // 2))::64::// -> /":
+        "np.array_split truncates a float count of sections, and int(n / 2) == n // 2",
+    _EXT + "solve_extrinsics::used = [pp for pp, k in zip(poses, inl, strict=True) if k]::51::True -> False": _STRICT,
+    _EXT + "solve_extrinsics::rejected={pp.name: float(ei) for pp, ei, k in zip(poses, e, inl, strict=True) if "
+    "not k},::80::True -> False": _STRICT,
 })
 
 # --- equivalent survivors: rgbt/warp.py ---

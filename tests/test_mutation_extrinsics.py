@@ -4,9 +4,10 @@ per method, shared by the module's tests)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
-from helpers import board_pairs, rot_err_deg
+from helpers import board_pairs, rot_err_deg, rotation_angle_deg
 
 from rgbt.errors import RigError
 from rgbt.rig.correspondences import PairPoints
@@ -173,3 +174,202 @@ def test_equal_size_views_are_interleaved_parts():
     # never larger than the smallest view (every view keeps a part), though parts of 21 would keep more points here
     parts = _equal_size_views([view(20, 0), *(view(21, 100 * k) for k in range(1, 22))])
     assert {len(p[0]) for p in parts} == {20} and len(parts) == 22
+
+
+# --- session 4: the survivors of the mutation check (issue 13) ------------------------------------------------
+def _subset(p, n):
+    """Pair ``p`` with only its first ``n`` common keypoints (each camera keeps every point it saw)."""
+    return PairPoints(p.name, p.keys[:n], p.rgb_px[:n], p.thermal_px[:n], p.rgb_und[:n], p.thermal_und[:n],
+                      rgb_all=p.rgb_all, thermal_all=p.thermal_all)
+
+
+@pytest.mark.parametrize("extra", [[0.004, -0.002, 0.003, 0.001], [0.004, -0.002, 0.003, 0.001, 0.01, -0.02]],
+                         ids=["thin-prism-12", "tilted-14"])
+def test_stereo_keeps_thin_prism_and_tilt_terms(extra):
+    # a 12- or 14-coefficient lens (OpenCV's thin-prism s1..s4 and tilt taux, tauy) goes into stereoCalibrate whole;
+    # it used to be cut to 8 coefficients, which biased the stereo pose to 0.036 deg / 1.13 mm (12) and 0.128 deg /
+    # 8.6 mm (14) while the joint solver, through the full model, stayed at 0.002 deg / 0.065 mm
+    from rgbt.calibration import CameraModel
+    from rgbt.synthetic import SyntheticRig
+
+    base = make_rig(seed=2)
+    d = np.r_[base.thermal.dist_coeffs[:5], 0.0, 0.0, 0.0, extra]
+    th = CameraModel(base.thermal.image_size, base.thermal.K, d, model="pinhole-rational")
+    rig = SyntheticRig(base.rgb, th, base.R, base.t, board=base.board)
+    s = solve_extrinsics(board_pairs(rig, 6, seed=7), rig.rgb, rig.thermal, rig.board, method="stereo")
+    # measured 0.0019 deg, 0.060 mm (both)
+    assert rotation_angle_deg(s.R, rig.R) < 0.0028 and np.linalg.norm(s.t - rig.t) < 0.09e-3
+
+
+def test_stereo_takes_views_of_an_odd_number_of_points(solved, fisheye_rig):
+    # OpenCV reads (N, 1, 3) / (1, N, 3) point arrays; views of 45 common points (an odd count) in both branches
+    rig, pairs, _ = solved
+    s = solve_extrinsics([_subset(p, 45) for p in pairs[:4]], rig.rgb, rig.thermal, rig.board, method="stereo")
+    # measured 0.0061 deg, 0.237 mm (the first 45 points: 9 tags in one corner of the board)
+    assert rotation_angle_deg(s.R, rig.R) < 0.0093 and np.linalg.norm(s.t - rig.t) < 0.36e-3
+    frig, fpairs = fisheye_rig
+    f = solve_extrinsics([_subset(p, 45) for p in fpairs[:4]], frig.rgb, frig.thermal, frig.board, method="stereo")
+    assert rotation_angle_deg(f.R, frig.R) < 0.0116 and np.linalg.norm(f.t - frig.t) < 0.39e-3  # 0.0077 deg, 0.259 mm
+
+
+def test_stereo_needs_a_view_with_four_common_points(solved):
+    # every camera saw the whole board (the poses exist) but the pairs share 3 points: stereoCalibrate cannot run
+    rig, pairs, _ = solved
+    three = [_subset(p, 3) for p in pairs[:6]]
+    with pytest.raises(RigError, match=r"no extrinsics solver could run.*no pair has 4 or more common points"):
+        solve_extrinsics(three, rig.rgb, rig.thermal, rig.board, method="stereo")
+    # one pair with all its common points: stereo fits on all six, but the cross-validation fold that holds that
+    # pair out has none left, so the candidate is unavailable (and says why) and auto keeps the joint solver;
+    # 6 pairs make 3 folds (min(4, 6 // 2))
+    r = solve_extrinsics([pairs[0], *three[1:]], rig.rgb, rig.thermal, rig.board)
+    assert r.candidates["stereo"] == {"available": False,
+                                      "why": "no pair has 4 or more common points (on a cross-validation fold)"}
+    assert r.method == "joint" and r.candidates["joint"]["check_on"] == "3-fold cross-validation"
+    assert rotation_angle_deg(r.R, rig.R) < 0.00077 and np.linalg.norm(r.t - rig.t) < 0.06e-3  # 0.00051 deg, 0.040 mm
+
+
+def test_cross_validation_folds_hold_each_pair_out_once(solved, monkeypatch):
+    # 10 inlier pairs: 4 folds (min(4, 10 // 2)) of a fixed shuffle (numpy default_rng(0)); every fold's fit sees
+    # exactly the other pairs, so no pair scores a fit it took part in. The solvers are replaced by the true pose
+    # (this test is about which pairs each fit gets, not about the solvers).
+    import rgbt.rig.extrinsics as ext
+
+    rig, _, _ = solved
+    pairs = board_pairs(rig, 10, seed=11)
+    calls = []
+
+    def fit(m, subset, *args):
+        calls.append((m, [pp.name for pp in subset]))
+        return rig.R, rig.t, {}
+
+    monkeypatch.setattr(ext, "_fit", fit)
+    r = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board)
+    names = [p.name for p in pairs]
+    held = np.array_split(np.random.default_rng(0).permutation(10), 4)
+    folds = [[n for i, n in enumerate(names) if i not in set(h)] for h in held]
+    assert calls == [("stereo", names), *(("stereo", f) for f in folds), *(("joint", f) for f in folds)]
+    assert all(c["check_on"] == "4-fold cross-validation" for c in r.candidates.values())
+
+
+def test_the_robust_stage_fit_is_the_joint_candidate(solved, monkeypatch):
+    # on clean pairs the robust stage refines once on every pair and the joint candidate is that fit (not refitted)
+    import rgbt.rig.extrinsics as ext
+
+    rig, pairs, _ = solved
+    real, calls = ext._joint_refine, []
+
+    def counted(subset, *args, **kw):
+        calls.append(len(subset))
+        return real(subset, *args, **kw)
+
+    monkeypatch.setattr(ext, "_joint_refine", counted)
+    r = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board, method="joint")
+    assert calls == [8] and r.method == "joint"
+
+    # when the robust stage's last fit was on another set than the final inliers, the joint candidate is refitted
+    # on the inliers (here: that fit is replaced by a pose 0.05 deg off, which the refit must not keep)
+    real_robust = ext._robust_rig_pose
+    bad = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(0.05)]))[0] @ rig.R
+
+    def robust(*args):
+        R, t, info, inl, e, refined_on = real_robust(*args)
+        refined_on = refined_on.copy()
+        refined_on[0] = not refined_on[0]
+        return bad, t, info, inl, e, refined_on
+
+    monkeypatch.setattr(ext, "_robust_rig_pose", robust)
+    calls.clear()
+    r = solve_extrinsics(pairs, rig.rgb, rig.thermal, rig.board, method="joint")
+    assert calls == [8, 8] and rotation_angle_deg(r.R, rig.R) < 0.001  # measured 0.00064 deg (as without the swap)
+
+
+def test_progress_bars_only_when_asked(solved, capsys):
+    rig, pairs, _ = solved
+    solve_extrinsics(pairs[:3], rig.rgb, rig.thermal, rig.board, method="joint")
+    assert capsys.readouterr().err == ""
+    solve_extrinsics(pairs[:3], rig.rgb, rig.thermal, rig.board, method="joint", progress=True)
+    err = capsys.readouterr().err
+    assert "board poses" in err and "rig pose" in err
+
+
+def test_joint_refine_moves_the_board_poses_and_the_rig(solved):
+    # noise-free pairs, every board pose 0.3 deg / 5 mm and the rig 0.2 deg / 2 mm off: the joint solver must
+    # move all of them back to the truth (a wrong Jacobian column for the board poses leaves them where they were)
+    from rgbt.rig.extrinsics import _joint_refine
+    from rgbt.rig.poses import _pair_pose
+
+    rig, _, _ = solved
+    pairs = board_pairs(rig, 4, seed=3, noise_rgb=0.0, noise_thermal=0.0)
+    truth = rig.board_poses(4, seed=3)
+    poses = []
+    for k, p in enumerate(pairs):
+        pp = _pair_pose(p, rig.rgb, rig.thermal, rig.board)
+        pp.R_rgb = cv2.Rodrigues(np.array([np.radians(0.3), 0.0, 0.0]) * (1, -1, 1, -1)[k])[0] @ truth[k][0]
+        pp.t_rgb = truth[k][1] + [0.005, -0.003, 0.004]
+        poses.append(pp)
+    R0 = cv2.Rodrigues(np.array([0.0, np.radians(0.2), 0.0]))[0] @ rig.R
+    R, t, info = _joint_refine(poses, rig.rgb, rig.thermal, R0, rig.t + [0.002, 0.0, 0.0])
+    # measured |R - R_true| 1e-16, |t - t_true| 2e-16 m, fit RMS 1.2e-13 / 8e-14 px: the exact minimum (no noise)
+    assert np.abs(R - rig.R).max() < 1e-9 and np.linalg.norm(t - rig.t) < 1e-9
+    assert info["fit_rms_rgb_px"] < 1e-9 and info["fit_rms_thermal_px"] < 1e-9
+
+
+# _robust_rig_pose's inlier rule on exact numbers: the pairs' prediction errors come from tables instead of the
+# solver, so each threshold is met at its documented value. Hypothesis i is the rig pose (I, (i, 0, 0)); a fit on
+# a set of pairs returns (I, (1000 + bitmask, 0, 0)), whose errors are ``after[bitmask]``.
+class _Pose:
+    def __init__(self, i):
+        self.i, self.R_rgb, self.t_rgb, self.R_th, self.t_th = i, np.eye(3), np.zeros(3), np.eye(3), np.r_[i, 0., 0.]
+
+
+def _robust(monkeypatch, hyp_rows, after, outlier_px):
+    import rgbt.rig.extrinsics as ext
+
+    calls = []
+
+    def predict(pp, thermal, R, t):
+        k = int(round(t[0]))
+        return hyp_rows[k][pp.i] if k < 1000 else after[k - 1000][pp.i]
+
+    def refine(subset, rgb, thermal, R, t):
+        calls.append(([pp.i for pp in subset], int(round(t[0]))))
+        return np.eye(3), np.r_[1000 + sum(1 << pp.i for pp in subset), 0.0, 0.0], {"n": len(subset)}
+
+    monkeypatch.setattr(ext, "_predict_rms", predict)
+    monkeypatch.setattr(ext, "_joint_refine", refine)
+    out = ext._robust_rig_pose([_Pose(i) for i in range(len(hyp_rows))], None, None, outlier_px)
+    return calls, out
+
+
+def test_robust_stage_thresholds(monkeypatch):
+    # hypothesis 2 has the least median error (0.3; every other row 5, while every column's median is 5, so the
+    # columns' medians would pick hypothesis 0); its inliers: error <= max(2 * 0.5, 3 * 0.3) = 1.0, pair 3 exactly
+    # on it. After the fit on pairs 0-3: error <= max(0.5, 3 * median(0.1, 0.1, 0.2, 0.5) = 0.45), pair 3 exactly at
+    # 0.5, pair 4 (2.0) out: the same set, so one refinement
+    rows = [[5.0] * 5 for _ in range(5)]
+    rows[2] = [0.1, 0.2, 0.3, 1.0, 1.2]
+    calls, (R, t, info, inl, e, refined_on) = _robust(monkeypatch, rows, {0b01111: [0.1, 0.1, 0.2, 0.5, 2.0]}, 0.5)
+    assert calls == [([0, 1, 2, 3], 2)]
+    assert inl.tolist() == [True] * 4 + [False] and refined_on.tolist() == inl.tolist()
+    assert e.tolist() == [0.1, 0.1, 0.2, 0.5, 2.0] and t[0] == 1000 + 0b01111 and info == {"n": 4}
+
+
+def test_robust_stage_median_rule(monkeypatch):
+    # outlier_px 0.01: the median term decides. All inliers at first; after the fit on all, median 0.2: pair 4 at
+    # 0.7 > 3 * 0.2 is dropped (it would stay under 4 * 0.2); after the fit on pairs 0-3 nothing changes
+    rows = [[0.1] * 5 for _ in range(5)]
+    after = {0b11111: [0.1, 0.1, 0.2, 0.35, 0.7], 0b01111: [0.1, 0.1, 0.1, 0.1, 0.7]}
+    calls, (_, _, _, inl, e, _) = _robust(monkeypatch, rows, after, 0.01)
+    assert calls == [([0, 1, 2, 3, 4], 0), ([0, 1, 2, 3], 1000 + 0b11111)]
+    assert inl.tolist() == [True] * 4 + [False] and e.tolist() == after[0b01111]
+
+
+def test_robust_stage_stops_after_four_refinements(monkeypatch):
+    # a set that never settles (pair 4 is out after the fit on all, back in after the fit without it): four
+    # refinements, then the last fit's pose with the inliers it selected (so refined_on differs from them)
+    rows = [[0.1] * 5 for _ in range(5)]
+    after = {0b11111: [0.1, 0.1, 0.1, 0.1, 0.6], 0b01111: [0.1, 0.1, 0.1, 0.1, 0.4]}
+    calls, (_, t, _, inl, e, refined_on) = _robust(monkeypatch, rows, after, 0.5)
+    assert [c[0] for c in calls] == [[0, 1, 2, 3, 4], [0, 1, 2, 3]] * 2
+    assert t[0] == 1000 + 0b01111 and inl.all() and refined_on.tolist() == [True] * 4 + [False]
+    assert e.tolist() == after[0b01111]

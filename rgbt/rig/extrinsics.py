@@ -96,15 +96,13 @@ def _stereo_calibrate(poses: Sequence[_PairPose], rgb: CameraModel, thermal: Cam
             obj = [X.reshape(-1, 1, 3).astype(np.float64) for X, _, _ in views]
             p1 = [a.reshape(-1, 1, 2).astype(np.float64) for _, a, _ in views]
             p2 = [b.reshape(-1, 1, 2).astype(np.float64) for _, _, b in views]
-            # OpenCV 5 refuses CALIB_USE_EXTRINSIC_GUESS here; it initializes from per-view PnP itself.
-            flags = cv2.CALIB_FIX_INTRINSIC
-            if len(rgb.dist_coeffs) > 5 or len(thermal.dist_coeffs) > 5:
-                flags |= cv2.CALIB_RATIONAL_MODEL
-            n = 8 if flags & cv2.CALIB_RATIONAL_MODEL else 5
-            d1 = np.zeros(n)
-            d1[: min(n, len(rgb.dist_coeffs))] = rgb.dist_coeffs[:n]
-            d2 = np.zeros(n)
-            d2[: min(n, len(thermal.dist_coeffs))] = thermal.dist_coeffs[:n]
+            # OpenCV 5 refuses CALIB_USE_EXTRINSIC_GUESS here; it initializes from per-view PnP itself. Without
+            # CALIB_RATIONAL_MODEL it reads only 5 coefficients; with it, every one given (8, or 12 / 14 with the
+            # thin-prism and tilt terms), so both lists go in whole, zero-padded to one length (5, 8, 12 or 14)
+            n = max(len(rgb.dist_coeffs), len(thermal.dist_coeffs))
+            flags = cv2.CALIB_FIX_INTRINSIC if n <= 5 else cv2.CALIB_FIX_INTRINSIC | cv2.CALIB_RATIONAL_MODEL
+            d1, d2 = (np.r_[np.asarray(c.dist_coeffs, np.float64), np.zeros(n - len(c.dist_coeffs))]
+                      for c in (rgb, thermal))
             out = cv2.stereoCalibrate(obj, p1, p2, rgb.K.copy(), d1, thermal.K.copy(), d2, rgb.image_size,
                                       flags=flags, criteria=crit)
     except cv2.error as e:
@@ -176,6 +174,10 @@ def _robust_rig_pose(poses: Sequence[_PairPose], rgb: CameraModel, thermal: Came
                      ) -> tuple[np.ndarray, np.ndarray, dict[str, Any], np.ndarray, np.ndarray, np.ndarray | None]:
     """LMedS over the pairs' own rig poses, then joint refinement with inlier re-selection until stable.
 
+    The hypothesis with the least median error starts; its inliers: error at most ``max(2 outlier_px, 3 x median)``.
+    Then up to 4 joint refinements, each followed by re-selection (error at most ``max(outlier_px, 3 x the
+    inliers' median)``), stopping when the set repeats.
+
     Returns ``(R, t, info, inliers, errors, refined_on)``: the last joint refinement's pose and info, the
     inlier mask (P,), every pair's prediction error (P,) under (R, t), and the mask (R, t) was fitted on.
     """
@@ -222,7 +224,8 @@ def _candidates(method: str, used: Sequence[_PairPose], check_poses: Sequence[_P
     """
     R, t, info = refined
     # Without explicit check pairs, "auto" compares the solvers by k-fold cross-validation over the inlier
-    # pairs (each fold predicted by a fit on the others), so no pair scores a fit it took part in.
+    # pairs (each fold predicted by a fit on the others), so no pair scores a fit it took part in: with 6 or more
+    # pairs, min(4, n // 2) folds of a fixed shuffle (numpy default_rng(0)); with fewer, the fitted pairs.
     folds = [] if check_poses or len(used) < 6 else np.array_split(
         np.random.default_rng(0).permutation(len(used)), min(4, len(used) // 2))
     candidates: dict[str, dict[str, Any]] = {}
