@@ -13,7 +13,8 @@ assignments likewise; comparison flips (``<`` <-> ``<=``, ``>`` <-> ``>=``, ``==
 ``is not``, ``in`` <-> ``not in``); numeric constants (0 -> 1, 1 -> 0 and 2, other ints +1, floats x2,
 0.0 -> 1.0, 0.5 -> -0.5); ``True`` <-> ``False``; a dropped unary minus or ``not``; ``and`` <-> ``or``;
 ``return x`` -> ``return None``. Not mutated: module-level statements, docstrings, strings, subscript
-indices, ``raise`` statements (messages), and functions in ``SKIP_FUNCTIONS``.
+indices, ``raise`` statements (messages), and functions in ``SKIP_FUNCTIONS``; a module in ``MODULE_FUNCTIONS``
+has only the functions named there mutated (its table row is starred, its json records them).
 
 Usage::
 
@@ -53,6 +54,10 @@ MODULE_TESTS: dict[str, list[str]] = {
     "rgbt/export/shard.py": ["tests/test_mutation_export.py"],
     "rgbt/rig/extrinsics.py": ["tests/test_mutation_extrinsics.py",
                                "tests/test_rig_extrinsics.py::test_extrinsics_rejects_outlier_pairs"],
+    # the export's resume: the folder's bookkeeping (whole module) and the two preparations that use it
+    "rgbt/export/folder.py": ["tests/test_mutation_export_resume.py"],
+    "rgbt/export/run.py": ["tests/test_mutation_export_resume.py"],
+    "rgbt/export/remote.py": ["tests/test_mutation_export_resume.py"],
     "rgbt/calibration.py": ["tests/test_properties_calibration.py", "tests/test_calibration.py"],
     "rgbt/board/symmetry.py": ["tests/test_properties_board.py", "tests/test_board_symmetry.py"],
     "rgbt/board/layout.py": ["tests/test_properties_board.py", "tests/test_board_layout.py"],
@@ -64,6 +69,13 @@ MODULE_TESTS: dict[str, list[str]] = {
     "rgbt/detect/refine.py": ["tests/test_detect_refine.py"],
     "rgbt/detect/edges.py": ["tests/test_detect_refine.py"],
     "rgbt/detect/template.py": ["tests/test_detect_refine.py"],
+}
+
+# modules checked only in some functions (module -> qualnames; the table and the json say so): the rest of
+# such a module is not numeric core (run.py and remote.py: the export's driver, only its resume preparation is)
+MODULE_FUNCTIONS: dict[str, set[str]] = {
+    "rgbt/export/run.py": {"_prepare_folder"},
+    "rgbt/export/remote.py": {"_finished_in", "_prepare_store"},
 }
 
 # functions not mutated (module -> qualnames): error-message builders and the like
@@ -363,8 +375,9 @@ def mutants_of(module: str) -> tuple[list[Mutant], ast.Module, list[str]]:
     lines = src.splitlines()
     out = []
     skip_fns = SKIP_FUNCTIONS.get(module, set())
+    only = MODULE_FUNCTIONS.get(module)
     for qual, fn in _functions(tree):
-        if qual in skip_fns:
+        if qual in skip_fns or (only is not None and qual not in only):
             continue
         skip = _skipped_nodes(fn)
         for i, node in enumerate(_own_nodes(fn)):
@@ -599,8 +612,12 @@ def print_table(results: list[Result]) -> None:
             print(f"{r.module:28s} ERROR: {r.error}")
             continue
         c = _counts(r)
-        print(f"{r.module:28s} {c['mutants']:7d} {c['killed']:6d} {c['survived']:8d} {c['timeout']:7d} "
+        name = r.module + ("*" if r.module in MODULE_FUNCTIONS else "")
+        print(f"{name:28s} {c['mutants']:7d} {c['killed']:6d} {c['survived']:8d} {c['timeout']:7d} "
               f"{c['equivalent']:5d} {c['not run'] + c['skipped']:7d} {c['pct']:7.1f}%")
+    for r in results:
+        if r.module in MODULE_FUNCTIONS:
+            print(f"* {r.module}: only {', '.join(sorted(MODULE_FUNCTIONS[r.module]))} (MODULE_FUNCTIONS)")
 
 
 def _load_result(d: dict[str, Any]) -> Result:
@@ -651,7 +668,8 @@ def main(argv: list[str] | None = None) -> int:
                  "name modules or pass --all / --list")
     if a.list:
         for m in modules:
-            print(f"{m:28s} {len(mutants_of(m)[0]):4d} mutants  tests: {' '.join(MODULE_TESTS[m])}")
+            only = f"functions: {','.join(sorted(MODULE_FUNCTIONS[m]))}  " if m in MODULE_FUNCTIONS else ""
+            print(f"{m:28s} {len(mutants_of(m)[0]):4d} mutants  {only}tests: {' '.join(MODULE_TESTS[m])}")
         return 0
     sys.path.insert(0, str(ROOT))
     os.chdir(ROOT)
@@ -680,6 +698,7 @@ def main(argv: list[str] | None = None) -> int:
     print_table(results)
     if a.json:
         a.json.write_text(json.dumps([{"module": r.module, "error": r.error, "baseline_s": r.baseline_s,
+                                       "functions": sorted(MODULE_FUNCTIONS.get(r.module, ())) or None,
                                        "counts": _counts(r) if not r.error else None,
                                        "mutants": [{**m.__dict__, "key": m.key} for m in r.mutants]}
                                       for r in results], indent=1))
