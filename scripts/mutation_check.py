@@ -238,6 +238,12 @@ EQUIVALENT.update({
     _EXT + "solve_extrinsics::used = [pp for pp, k in zip(poses, inl, strict=True) if k]::51::True -> False": _STRICT,
     _EXT + "solve_extrinsics::rejected={pp.name: float(ei) for pp, ei, k in zip(poses, e, inl, strict=True) if "
     "not k},::80::True -> False": _STRICT,
+    "rgbt/pixels.py::radial_limit::bad = np.nonzero(~(np.diff(g) > 0) | ~(den[1:] > 0))[0]::23::> -> >= (#0)":
+        "only a flat step (two bit-identical neighbouring samples of g) tells them apart, and it can only sit at the "
+        "turning point, where the next step falls anyway: the limit moves by one sample (1/20000 of the radius)",
+    "rgbt/pixels.py::radial_limit::bad = np.nonzero(~(np.diff(g) > 0) | ~(den[1:] > 0))[0]::43::> -> >= (#0)":
+        "a denominator exactly 0 at a sample makes g there NaN (np.where above), so the step into it, ~(NaN > 0), is "
+        "flagged at the same index by the first test",
 })
 
 # --- equivalent survivors: rgbt/warp.py ---

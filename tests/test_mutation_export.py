@@ -258,3 +258,26 @@ def test_write_one_shard_local_and_fsspec(tmp_path):
     assert json.loads(store.fs.cat_file(store.path("index/shard-000001.json"))) == saved
     last = write_one_shard(ds, tmp_path, 2, inputs, "ph", 2, "float32")
     assert last["samples"] == [{"key": "s004", "index": 4}]
+
+
+def test_write_shard_keeps_each_samples_manifest_row(tmp_path):
+    # a sample's row entries (its plane, its score) go into its record entry; a sample without a row gets none
+    from rgbt.export.encode import _Encoded
+
+    inputs = _inputs(3)
+    row = {"distance_m": 12.5, "plane_source": "metadata", "score": 0.93}
+    stream = iter([_Encoded(0, files={"rgb.png": b"abc"}, row=row), _Encoded(1, files={"rgb.png": b"de"}),
+                   _Encoded(2, reason="score 0.41 < 0.85", stage="score", row={"score": 0.41})])
+    rec = _write_shard(tmp_path, 0, range(3), stream, inputs, "h", _NoBar())
+    assert rec["samples"] == [{"key": "s000", "index": 0, **row}, {"key": "s001", "index": 1}]
+    assert [(s["index"], s["stage"], s["score"]) for s in rec["skipped"]] == [(2, "score", 0.41)]
+
+
+def test_geometry_settings_only_when_not_the_default():
+    from rgbt.export.plan import _geometry_settings
+
+    assert _geometry_settings(SimpleNamespace(geometry="fixed")) == {}
+    assert _geometry_settings(SimpleNamespace()) == {} and _geometry_settings(SimpleNamespace(geometry=None)) == {}
+    assert _geometry_settings(SimpleNamespace(geometry="metadata")) == {"geometry": "metadata"}
+    assert _geometry_settings(SimpleNamespace(geometry="manifest", depth_dir="/d", depth_scale=0.001)) == {
+        "geometry": "manifest", "depth_dir": "/d", "depth_scale": 0.001}

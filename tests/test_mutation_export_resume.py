@@ -84,12 +84,12 @@ def test_existing_lists_records_tars_and_leftovers(tmp_path):
 
 def test_finished_needs_this_plans_record_and_the_recorded_size(tmp_path):
     rec = _export(tmp_path, {0: "ph1"})[0]
-    assert _finished(tmp_path, 0, rec, "ph1")
-    assert not _finished(tmp_path, 0, None, "ph1")
-    assert not _finished(tmp_path, 0, rec, "ph2")
-    assert not _finished(tmp_path, 0, {**rec, "bytes": rec["bytes"] + 1}, "ph1")
-    assert not _finished(tmp_path, 1, rec, "ph1")  # no tar
-    assert not _finished(tmp_path / SHARD_PATTERN.format(0), 0, rec, "ph1")  # not a folder: cannot stat
+    assert _finished(tmp_path, 0, rec, "ph1") is True
+    assert _finished(tmp_path, 0, None, "ph1") is False
+    assert _finished(tmp_path, 0, rec, "ph2") is False
+    assert _finished(tmp_path, 0, {**rec, "bytes": rec["bytes"] + 1}, "ph1") is False
+    assert _finished(tmp_path, 1, rec, "ph1") is False  # no tar
+    assert _finished(tmp_path / SHARD_PATTERN.format(0), 0, rec, "ph1") is False  # not a folder: cannot stat
 
 
 def test_sha256_file_reads_the_whole_file(tmp_path):
@@ -162,13 +162,15 @@ def test_prepare_folder_refuses_files_it_did_not_write(tmp_path, what):
 
 def test_prepare_folder_other_plan_refused_or_replaced(tmp_path):
     _export(tmp_path, {0: "ph0", 1: "ph0", 2: "ph1", 4: "ph1"}, plan="ph0")
+    (tmp_path / SHARD_PATTERN.format(6)).write_bytes(b"a tar without its record")
+    (tmp_path / "index" / "shard-000008.json").write_text(json.dumps(_record(b"a record without its tar", "ph0")))
     with pytest.raises(ExportError, match=r"holds an export of other inputs or settings \(plan ph0\)"):
         _prepare_folder(tmp_path, PLAN, [0, 2], 2, 0, True, False, [])
     (tmp_path / ".shard-000002.tar.5-6.tmp").write_bytes(b"x")
     (tmp_path / "index" / ".shard-000004.json.5-7.tmp").write_bytes(b"x")
     (tmp_path / ".shard-000003.tar.5-8.tmp").write_bytes(b"x")  # job 1's: not this job's to clear
-    # --overwrite, job 0 of 2: its shards of the other plan (0) or past this plan's 4 shards (4) go; its shard of
-    # this plan (2) and job 1's shard (1) stay
+    # --overwrite, job 0 of 2: its shards of the other plan (0) or past this plan's 4 shards (4, and the lone tar 6
+    # and record 8) go; its shard of this plan (2) and job 1's shard (1) stay
     records, done = _prepare_folder(tmp_path, PLAN, [0, 2], 2, 0, False, True, [])
     assert sorted(records) == [1, 2] and done == [2]
     left = sorted(f.name for f in tmp_path.iterdir() if f.is_file())
@@ -187,6 +189,11 @@ def test_prepare_folder_same_plan_keeps_other_jobs_leftovers(tmp_path):
     assert sorted(records) == [1] and done == []
     assert [t.exists() for t in temps] == [False, False, True, True]
     assert (tmp_path / SHARD_PATTERN.format(1)).exists()  # the same plan: nothing of it is removed
+    # --overwrite of the same export removes nothing up front, not even a shard past its count (only a foreign
+    # export's shards are cleared; this job's own are written again in place)
+    _export(tmp_path, {5: "ph1"})
+    records, done = _prepare_folder(tmp_path, PLAN, [0, 2], 2, 0, False, True, [])
+    assert sorted(records) == [1, 5] and (tmp_path / SHARD_PATTERN.format(5)).exists()
 
 
 def _store_export(hashes, plan="ph1"):
@@ -233,6 +240,8 @@ def test_prepare_store_resume_and_refusals():
 
 def test_prepare_store_other_plan_refused_or_replaced():
     store, _ = _store_export({0: "ph0", 1: "ph0", 2: "ph1", 4: "ph1"}, plan="ph0")
+    store.write(SHARD_PATTERN.format(6), b"a tar without its record")
+    store.write("index/shard-000008.json", json.dumps(_record(b"a record without its tar", "ph0")).encode())
     with pytest.raises(ExportError, match=r"holds an export of other inputs or settings \(plan ph0\)"):
         _prepare_store(store, PLAN, [0, 2], 2, 0, True, False, [])
     records, done = _prepare_store(store, PLAN, [0, 2], 2, 0, False, True, [])
@@ -240,4 +249,5 @@ def test_prepare_store_other_plan_refused_or_replaced():
     assert sorted(store.tars()) == [1, 2] and sorted(store.records()) == [1, 2]
     same, _ = _store_export({0: "ph1", 5: "ph1"})
     assert sorted(_prepare_store(same, PLAN, [0], 1, 0, True, False, [])[0]) == [0, 5]  # same plan: kept
+    assert sorted(_prepare_store(same, PLAN, [0], 1, 0, False, True, [])[0]) == [0, 5]  # also with --overwrite
     assert sorted(same.tars()) == [0, 5]

@@ -150,4 +150,10 @@ def test_homography_paper_needs_four_points():
                                                                                     [0, 0, 0]], np.zeros(5)),
                            CameraModel((640, 512), np.eye(3) * [600, 600, 1] + [[0, 0, 322], [0, 0, 250],
                                                                                [0, 0, 0]], np.zeros(5)))
-    assert homography_paper([four], (2400, 1800), (640, 512)).n_points == 4
+    ph = homography_paper([four], (2400, 1800), (640, 512))
+    assert ph.n_points == 4
+    # one pair of exactly 4 points: A is 8 x 9 and H~ its null vector, which a reduced SVD does not return (it used
+    # to put a pair homography 7.6 px off its own 4 points here); 4 points in general position fix a homography, so
+    # it must map each of them exactly onto its thermal point
+    q = np.c_[four.rgb_und, np.ones(4)] @ ph.pair_H[0].T
+    np.testing.assert_allclose(q[:, :2] / q[:, 2:], four.thermal_und, atol=1e-9)  # measured 1e-13 px

@@ -154,7 +154,9 @@ def homography_paper(pairs: Sequence[PairPoints], rgb_size: tuple[int, int],
         q[nz] = S_r[nz] / S_t[nz]
         hmd.append(q)
     A = np.concatenate(rows, axis=0)
-    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    # the full V only when A is wide (one pair of exactly 4 points: 8 rows), where the reduced SVD would drop the
+    # null vector H~ is; for a tall A the reduced one has all 9 right vectors (a full U would be 2N x 2N)
+    _, sv, Vt = np.linalg.svd(A, full_matrices=A.shape[0] < A.shape[1])
     H_t = Vt[-1].reshape(3, 3)
     H_t = H_t / H_t[2, 2] if abs(H_t[2, 2]) > 1e-12 else H_t / np.linalg.norm(H_t)
     pair_H = []
