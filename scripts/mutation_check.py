@@ -238,6 +238,8 @@ EQUIVALENT.update({
     _EXT + "solve_extrinsics::used = [pp for pp, k in zip(poses, inl, strict=True) if k]::51::True -> False": _STRICT,
     _EXT + "solve_extrinsics::rejected={pp.name: float(ei) for pp, ei, k in zip(poses, e, inl, strict=True) if "
     "not k},::80::True -> False": _STRICT,
+    "rgbt/rig/paper.py::homography_paper::_, sv, Vt = np.linalg.svd(A, full_matrices=A.shape[0] < A.shape[1])::"
+    "47::< -> <= (#0)": "unreachable: A has two rows per point, so never 9 rows for its 9 columns (the square case)",
     "rgbt/pixels.py::radial_limit::bad = np.nonzero(~(np.diff(g) > 0) | ~(den[1:] > 0))[0]::23::> -> >= (#0)":
         "only a flat step (two bit-identical neighbouring samples of g) tells them apart, and it can only sit at the "
         "turning point, where the next step falls anyway: the limit moves by one sample (1/20000 of the radius)",

@@ -191,9 +191,9 @@ def test_prepare_folder_same_plan_keeps_other_jobs_leftovers(tmp_path):
     assert (tmp_path / SHARD_PATTERN.format(1)).exists()  # the same plan: nothing of it is removed
     # --overwrite of the same export removes nothing up front, not even a shard past its count (only a foreign
     # export's shards are cleared; this job's own are written again in place)
-    _export(tmp_path, {5: "ph1"})
+    _export(tmp_path, {6: "ph1"})  # job 0's (6 % 2 == 0)
     records, done = _prepare_folder(tmp_path, PLAN, [0, 2], 2, 0, False, True, [])
-    assert sorted(records) == [1, 5] and (tmp_path / SHARD_PATTERN.format(5)).exists()
+    assert sorted(records) == [1, 6] and (tmp_path / SHARD_PATTERN.format(6)).exists()
 
 
 def _store_export(hashes, plan="ph1"):
