@@ -59,7 +59,7 @@ MODULE_TESTS: dict[str, list[str]] = {
     # the warp
     "rgbt/warp.py": ["tests/test_warp.py", "tests/test_warp_plane.py"],
     # the intrinsics solver
-    "rgbt/intrinsics/fit.py": ["tests/test_intrinsics_fit.py"],
+    "rgbt/intrinsics/fit.py": ["tests/test_mutation_intrinsics.py"],
     # detection refinement
     "rgbt/detect/refine.py": ["tests/test_detect_refine.py"],
     "rgbt/detect/edges.py": ["tests/test_detect_refine.py"],
