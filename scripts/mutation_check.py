@@ -182,7 +182,73 @@ EQUIVALENT.update({
 })
 
 # --- equivalent survivors: rgbt/intrinsics/fit.py ---
+_FIT = "rgbt/intrinsics/fit.py::"
+_SV2 = "the points are (M, 2): two singular values, so s[1] is s[-1]"
+_PAD = ("D = start.D[:5] has at most 5 entries, and for exactly 5 the padding is np.zeros(0): padding or not gives "
+        "the same D")
+_GUESS = "flag 1 is cv2.CALIB_USE_INTRINSIC_GUESS, which _pinhole_calibrate ORs into every call anyway"
+# checked on 924 single views (the 5 good ones, every one-repeated-point view, 30 random, 20 near-degenerate clusters,
+# a line) under 4 start cameras: the same views refused, with the same message, for counts 0, 1, 2 and epsilon 0, 1
+_POSE_ITER = ("the pose check holds every intrinsic fixed: OpenCV refuses a view in the pose initialisation, before "
+              "the first iteration, and the iterations move only the poses (no CALIB_CHECK_COND): 0, 1 or 2 of them "
+              "refuse the same views (checked on 924 views under 4 start cameras)")
 EQUIVALENT.update({
+    _FIT + "_obj_img::return ([v.obj.reshape(-1, 1, 3).astype(np.float64) for v in views],::28::1 -> 2": _NEG,
+    _FIT + "_obj_img::[v.uv.reshape(-1, 1, 2).astype(np.float64) for v in views])::27::1 -> 2": _NEG,
+    _FIT + "_pinhole_calibrate::std_i = std_i.reshape(-1)::31::1 -> 2": _NEG,
+    _FIT + "_pinhole_calibrate"
+    "::return _Fit(K, D.reshape(-1), [r.reshape(3) for r in rvecs], [t.reshape(3) for t in tvecs], float(rms), "
+    "std_i)::30::1 -> 2": _NEG,
+    _FIT + "_fit_pinhole::K, D = start.K.copy(), start.D.reshape(-1)[:5].copy()::44::1 -> 2": _NEG,
+    _FIT + "_fit_pinhole"
+    "::fit = _pinhole_calibrate(views, size, start.K.copy(), start.D.reshape(-1)[:n].copy(),::79::1 -> 2": _NEG,
+    _FIT + "_fisheye_once::return _Fit(K1, D1.reshape(-1), [np.asarray(r).reshape(3) for r in rvecs],::32"
+    "::1 -> 2": _NEG,
+    _FIT + "_fisheye_calibrate::D0 = np.zeros(4) if D is None else D.reshape(-1)[:4].copy()::50::1 -> 2": _NEG,
+    _FIT + "_pnp_rms"
+    "::obj, uv = v.obj.reshape(-1, 1, 3).astype(np.float64), v.uv.reshape(-1, 1, 2).astype(np.float64)::33::"
+    "1 -> 2": _NEG,
+    _FIT + "_pnp_rms"
+    "::obj, uv = v.obj.reshape(-1, 1, 3).astype(np.float64), v.uv.reshape(-1, 1, 2).astype(np.float64)::76::"
+    "1 -> 2": _NEG,
+    _FIT + "_find_refused_fisheye_view"
+    "::F.calibrate([v.obj.reshape(-1, 1, 3)], [v.uv.reshape(-1, 1, 2)], size, K.copy(), D.copy(),::40::1 -> 2": _NEG,
+    _FIT + "_find_refused_fisheye_view"
+    "::F.calibrate([v.obj.reshape(-1, 1, 3)], [v.uv.reshape(-1, 1, 2)], size, K.copy(), D.copy(),::66::1 -> 2": _NEG,
+    _FIT + "_project::return uv.reshape(-1, 2)::23::1 -> 2": _NEG,
+    _FIT + "_project"
+    "::uv, _ = cv2.fisheye.projectPoints(obj.reshape(-1, 1, 3), rvec.reshape(3, 1), tvec.reshape(3, 1), K, D)::55::"
+    "1 -> 2": _NEG,
+    _FIT + "_project::uv, _ = cv2.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, K, D)::47::1 -> 2": _NEG,
+    _FIT + "_focal_from_homographies::a = float(A @ b / max(A @ A, 1e-300))::33::1e-300 -> 2e-300":
+        ("the floor only guards A = 0 (every view fronto-parallel: then A @ b = 0 and a = 0 under either floor); a non-"
+         "zero A @ A below 2e-300 needs every constraint row below 1.5e-150, while a non-zero row of products of "
+         "pixel-scale homography entries (findHomography scales H[2, 2] to 1) is at least their rounding, ~1e-16 f^2"),
+    _FIT + "_initial_guess::spread = [v for v in views if np.linalg.svd(v.uv - v.uv.mean(0),"
+    " compute_uv=False)[-1] > 1.0]::87::drop unary -":
+        _SV2,
+    _FIT + "_find_refused_fisheye_view"
+    "::spreads = np.array([np.linalg.svd(v.uv - v.uv.mean(0), compute_uv=False)[-1] for v in views])::77::drop unary -":
+        _SV2,
+    _FIT + "_fit_pinhole::D = np.concatenate([D, np.zeros(5 - len(D))]) if len(D) < 5 else D::53::< -> <= (#0)":
+        _PAD,
+    _FIT + "_fit_pinhole::D = np.concatenate([D, np.zeros(5 - len(D))]) if len(D) < 5 else D::62::5 -> 6":
+        _PAD,
+    _FIT + "_fit_pinhole::fit = _pinhole_calibrate(views, size, K, D, 0, _CRITERIA)::48::0 -> 1":
+        _GUESS,
+    _FIT + "_fit_pinhole::cv2.CALIB_RATIONAL_MODEL if rational else 0, _CRITERIA)::75::0 -> 1":
+        _GUESS,
+    _FIT + "_fisheye_calibrate::D0 = np.zeros(4) if D is None else D.reshape(-1)[:4].copy()::18::4 -> 5":
+        "only D0[0] is read: the first stage starts from [D0[0], 0, 0, 0]",
+    _FIT + "_prefit_view_rms::keep = [v for v, r in zip(views, r0, strict=True) if fin.size and r <= 5 *"
+    " float(np.median(fin))]::48::True -> False":
+        _STRICT + " (r0 = _pnp_rms(views, ...): one RMS per view)",
+    _FIT + "_find_refused_fisheye_view::flags=fixed, criteria=(cv2.TERM_CRITERIA_COUNT, 1, 0))::72::1 -> 0":
+        _POSE_ITER,
+    _FIT + "_find_refused_fisheye_view::flags=fixed, criteria=(cv2.TERM_CRITERIA_COUNT, 1, 0))::72::1 -> 2":
+        _POSE_ITER,
+    _FIT + "_find_refused_fisheye_view::flags=fixed, criteria=(cv2.TERM_CRITERIA_COUNT, 1, 0))::75::0 -> 1":
+        "a TERM_CRITERIA_COUNT criterion: OpenCV does not read its epsilon (same check as the counts: 0 and 1 agree)",
 })
 
 # --- equivalent survivors: rgbt/detect/refine.py, edges.py, template.py ---

@@ -453,7 +453,7 @@ def test_prefit_view_rms_starts_and_keeps(monkeypatch):
     vs = [_View(i, None, np.arange(3), np.zeros((3, 2)), np.zeros((3, 3))) for i in range(8)]
     log = {"pnp": [], "init": []}
     focal = {0: 300.0, 1: 310.0, 2: None, 3: 0.05 * M, 4: 50 * M, 5: 0.07 * M, 6: 50.5 * M, 7: 290.0}
-    r0 = [np.array([1.0, 1.0, 1.0, 5.0, 5.5, math.inf, 1.0, 1.0]), np.array([1.0, 1.0, 1.0] + [math.inf] * 5)]
+    r0 = [np.array([2.0, 2.0, 2.0, 10.0, 11.0, math.inf, 2.0, 2.0]), np.array([1.0, 1.0, 1.0] + [math.inf] * 5)]
     final = np.arange(8.0)
     pre = _fit(300.0)
 
@@ -472,7 +472,7 @@ def test_prefit_view_rms_starts_and_keeps(monkeypatch):
     assert out[0] is pre and out[1] is final
     f0 = (290.0 + 300.0) / 2  # median of 300, 310, 0.07 M = 22.4 and 290
     assert np.array_equal(log["pnp"][0][0], _K(f0)) and np.array_equal(log["pnp"][0][1], np.zeros(5))
-    assert log["init"] == [([0, 1, 2, 3, 6, 7], f0)]  # 5x the median (1) kept, 5.5x and inf left out
+    assert log["init"] == [([0, 1, 2, 3, 6, 7], f0)]  # 5x the median (2) kept, 5.5x and inf left out
     assert np.array_equal(log["pnp"][1][0], pre.K)
     # none of the views gives a focal length: 0.9 max(w, h); only three views kept: still without the others
     focal.update(dict.fromkeys(focal))
