@@ -57,7 +57,7 @@ MODULE_TESTS: dict[str, list[str]] = {
     "rgbt/board/symmetry.py": ["tests/test_properties_board.py", "tests/test_board_symmetry.py"],
     "rgbt/board/layout.py": ["tests/test_properties_board.py", "tests/test_board_layout.py"],
     # the warp
-    "rgbt/warp.py": ["tests/test_warp.py", "tests/test_warp_plane.py"],
+    "rgbt/warp.py": ["tests/test_mutation_warp.py"],
     # the intrinsics solver
     "rgbt/intrinsics/fit.py": ["tests/test_intrinsics_fit.py"],
     # detection refinement
