@@ -243,7 +243,9 @@ class RGBTWarp(torch.nn.Module):
 
         The homography is applied at every output pixel; the lens distortion, a smooth displacement, is
         evaluated exactly on a grid every ``_COARSE`` output pixels and interpolated bilinearly (under 0.001
-        output px on the synthetic rigs; pixels next to an invalid grid point get the exact distortion)."""
+        output px on the synthetic rigs). Pixels next to a grid point that is beyond the lens fold, not in front
+        of both cameras, or more than a quarter of the image's size outside the RGB image (where H⁻¹ stretches
+        fast, near the plane's line through the RGB camera's centre plane) get the exact distortion."""
         key = plane.key()
         hit = self._plane_maps.pop(key, None)
         if hit is None:
@@ -267,26 +269,37 @@ class RGBTWarp(torch.nn.Module):
                 self._rays[("ray_z",)] = affine(K_inv.T @ R[:, 2])
             ray_z = self._rays[("ray_z",)]
             t_z = float(t @ R[:, 2])
+            qc = self._coarse_grid(torch.float64)  # the same test on the coarse grid: only points seen interpolate
+            ray_zc = qc @ (K_inv.T @ R[:, 2])
             if math.isfinite(plane.distance_m):  # both cameras must meet the plane in front of them
                 n_t = R @ torch.as_tensor(plane.normal, dtype=torch.float64)
                 d_t = float(plane.distance_m + n_t @ t)  # > 0: the plane in the thermal frame, n_t . X = d_t
                 den = affine(K_inv.T @ n_t)  # hit at lam = d_t / den along each ray: in front when den > 0
                 front = (den > 0) & (ray_z * d_t - den * t_z > 0)  # and the RGB depth lam ray_z - t_z > 0
+                den_c = qc @ (K_inv.T @ n_t)
+                front_c = (den_c > 0) & (ray_zc * d_t - den_c * t_z > 0)
             else:
                 front = ray_z > 0
-            hit = self._distort_coarse(undist, front & finite, H_inv)
+                front_c = ray_zc > 0
+            hit = self._distort_coarse(undist, front & finite, H_inv, front_c)
             while len(self._plane_maps) >= _MAX_CACHED_PLANES:
                 self._plane_maps.pop(next(iter(self._plane_maps)))
         self._plane_maps[key] = hit
         return hit
 
+    def _coarse_size(self) -> tuple[int, int]:
+        """(hc, wc) of the coarse grid: ``(hc - 1) * _COARSE >= h`` and ``(wc - 1) * _COARSE >= w``, since
+        ``_upsample`` fills ``_COARSE`` pixels per cell from each grid point on (an output of 8k + 1 pixels needs
+        the cell beyond its last pixel)."""
+        w, h = self.output_size
+        return math.ceil(h / _COARSE) + 1, math.ceil(w / _COARSE) + 1
+
     def _coarse_grid(self, dtype: torch.dtype) -> torch.Tensor:
         """Output pixels (hc * wc, 3) homogeneous of a grid every ``_COARSE`` pixels from (0, 0), covering the
-        output (its last row and column may lie beyond it), cached."""
+        output (its last row and column lie beyond it), cached."""
         key = ("coarse", dtype)
         if key not in self._rays:
-            w, h = self.output_size
-            wc, hc = math.ceil((w - 1) / _COARSE) + 1, math.ceil((h - 1) / _COARSE) + 1
+            hc, wc = self._coarse_size()
             yy, xx = torch.meshgrid(torch.arange(hc, dtype=torch.float64) * _COARSE,
                                     torch.arange(wc, dtype=torch.float64) * _COARSE, indexing="ij")
             qc = torch.stack([xx.reshape(-1), yy.reshape(-1), torch.ones(hc * wc, dtype=torch.float64)], 1)
@@ -302,11 +315,12 @@ class RGBTWarp(torch.nn.Module):
         rows = torch.lerp(cols[:-1, None], cols[1:, None], f[:, :, None]).reshape((hc - 1) * _COARSE, w, k)
         return rows[:h].reshape(-1, k)
 
-    def _distort_coarse(self, undist: torch.Tensor, ok: torch.Tensor, H_inv: torch.Tensor
+    def _distort_coarse(self, undist: torch.Tensor, ok: torch.Tensor, H_inv: torch.Tensor, front_c: torch.Tensor
                         ) -> tuple[torch.Tensor, torch.Tensor]:
         """Distorted RGB pixels (Ht, Wt, 2) of undistorted ones (N, 2, finite where ``ok``) and where they are
         seen: the lens displacement on a coarse grid, interpolated (exact next to grid points the lens model
-        does not cover)."""
+        does not cover, or whose point is not in front of both cameras, ``front_c`` (hc * wc,): across the line
+        where the plane meets the RGB camera's centre plane H⁻¹ jumps from one side of the image to the other)."""
         cam = self.calibration.rgb
         w, h = self.output_size
         c = torch.as_tensor(cam.K[:2, 2], dtype=undist.dtype)
@@ -315,10 +329,14 @@ class RGBTWarp(torch.nn.Module):
             pts = distort_pixels(torch.where(ok[:, None], undist, c), cam)
             return pts.reshape(h, w, 2), (ok & torch.isfinite(pts).all(dim=-1)).reshape(h, w)
         qc = self._coarse_grid(undist.dtype)
-        hc, wc = math.ceil((h - 1) / _COARSE) + 1, math.ceil((w - 1) / _COARSE) + 1
+        hc, wc = self._coarse_size()
         hom = qc @ H_inv.T
         uc = hom[:, :2] / hom[:, 2:]
-        okc = self._radial_ok(uc, hom[:, 2].abs() > 1e-12)
+        # not interpolated from: grid points behind a camera, or far outside the RGB image (H⁻¹ stretches fast there)
+        wr, hr = cam.image_size
+        m = 0.25 * max(wr, hr)
+        near_img = (uc[:, 0] > -m) & (uc[:, 0] < wr - 1 + m) & (uc[:, 1] > -m) & (uc[:, 1] < hr - 1 + m)
+        okc = self._radial_ok(uc, (hom[:, 2].abs() > 1e-12) & front_c & near_img)
         dc = distort_pixels(torch.where(okc[:, None], uc, c), cam) - uc
         okc = okc & torch.isfinite(dc).all(dim=-1)
         # the radius over the whole output: the coarse one plus what a cell spans, generously

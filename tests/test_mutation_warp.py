@@ -60,11 +60,12 @@ def plane_h(cal: RigCalibration, n, d: float) -> np.ndarray:
     return cal.thermal.K @ M @ np.linalg.inv(cal.rgb.K)
 
 
-def plane_hits(cal: RigCalibration, n, d: float, w: int = W, h: int = H) -> np.ndarray:
-    """Whether each output pixel's thermal ray meets the plane in front of both cameras (line-plane intersection
-    in the RGB frame: from the thermal centre C = -R^T t along D = R^T K_t^-1 (u, v, 1))."""
+def plane_hits(cal: RigCalibration, n, d: float, w: int = W, h: int = H, p: np.ndarray | None = None) -> np.ndarray:
+    """Whether each output pixel's (or each of ``p``'s) thermal ray meets the plane in front of both cameras
+    (line-plane intersection in the RGB frame: from the thermal centre C = -R^T t along D = R^T K_t^-1 (u, v, 1))."""
     R, t = cal.extrinsics.R, cal.extrinsics.t_m
-    D = (np.c_[out_pixels(w, h), np.ones(w * h)] @ np.linalg.inv(cal.thermal.K).T) @ R  # rows R^T ray
+    p = out_pixels(w, h) if p is None else p
+    D = (np.c_[p, np.ones(len(p))] @ np.linalg.inv(cal.thermal.K).T) @ R  # rows R^T ray
     if not math.isfinite(d):
         return D[:, 2] > 0
     C = -R.T @ t
@@ -74,16 +75,21 @@ def plane_hits(cal: RigCalibration, n, d: float, w: int = W, h: int = H) -> np.n
     return (nD != 0) & (s > 0) & (C[2] + s * D[:, 2] > 0)
 
 
-def coarse_truth(cam: CameraModel, Hm: np.ndarray, r_fold: float, w: int = W, h: int = H
+def coarse_truth(cal: RigCalibration, plane: Plane, r_fold: float, w: int = W, h: int = H
                  ) -> tuple[np.ndarray, np.ndarray]:
     """The documented per-sample map: the homography exact at every output pixel, the lens displacement exact on
-    the pixels every 8 (a grid covering the output) and bilinear between, exact distortion for pixels with a
-    weight on a grid point beyond the lens fold. Returns (pts (h, w, 2), whether a grid point beyond it touches)."""
-    und, _ = apply_h(np.linalg.inv(Hm), out_pixels(w, h))
+    the pixels every 8 (a grid covering the output) and bilinear between, but exact distortion for pixels with a
+    weight on a grid point beyond the lens fold, not in front of both cameras, or more than a quarter of the
+    image's size outside the RGB image. Returns (pts (h, w, 2), whether such a grid point touches (h, w))."""
+    cam = cal.rgb
+    H_inv = np.linalg.inv(plane_h(cal, np.array(plane.normal), plane.distance_m))
+    und, _ = apply_h(H_inv, out_pixels(w, h))
     hc, wc = math.ceil((h - 1) / 8) + 1, math.ceil((w - 1) / 8) + 1
     gy, gx = np.mgrid[0:hc, 0:wc] * 8.0
-    undc, _ = apply_h(np.linalg.inv(Hm), np.stack([gx.ravel(), gy.ravel()], 1))
-    bad = (radius(cam, undc) >= r_fold).reshape(hc, wc)
+    grid = np.stack([gx.ravel(), gy.ravel()], 1)
+    undc, _ = apply_h(H_inv, grid)
+    bad = ((radius(cam, undc) >= r_fold) | ~plane_hits(cal, np.array(plane.normal), plane.distance_m, p=grid)
+           | ~inside(undc, cam.image_size, 0.25 * max(cam.image_size))).reshape(hc, wc)
     disp = np.where(bad.reshape(-1, 1), 0.0, distort(cam, undc) - undc).reshape(hc, wc, 2)
     p = out_pixels(w, h)
     i, j = (p[:, 0] // 8).astype(int), (p[:, 1] // 8).astype(int)
@@ -351,7 +357,7 @@ def test_plane_maps_by_hand(warp, plane):
     pts, ok = warp.rgb_sample_points(plane=plane)
     assert pts.dtype == torch.float32 and pts.shape == (H, W, 2) and ok.shape == (H, W)
     Hm = plane_h(CAL, np.array(plane.normal), plane.distance_m)
-    truth, _ = coarse_truth(RGB, Hm, 1 / math.sqrt(0.66))
+    truth, _ = coarse_truth(CAL, plane, 1 / math.sqrt(0.66))
     assert bool(ok.all())
     np.testing.assert_allclose(pts.double().numpy(), truth, rtol=0, atol=2e-4)  # float32: measured 6e-5
     exact = distort(RGB, apply_h(np.linalg.inv(Hm), out_pixels())[0]).reshape(H, W, 2)
@@ -394,6 +400,11 @@ def test_plane_front_and_behind_both_cameras():
     _, ok_inf = RGBTWarp(turned).rgb_sample_points(plane=Plane((0, 0, 1), math.inf))
     front = plane_hits(turned, (0, 0, 1), math.inf).reshape(H, W)
     assert 0.1 < front.mean() < 0.9 and np.array_equal(ok_inf.numpy(), front)
+    # a ground plane's horizon row (v = c_y: exactly parallel rays, den = 0) never meets it, the rows below do
+    flat = RigCalibration(rgb=RGB0, thermal=CameraModel((W, H), [[32, 0, 32], [0, 32, 24], [0, 0, 1]], np.zeros(5)),
+                          extrinsics=Extrinsics(np.eye(3), [0.1, 0, 0]))
+    _, ok_g = RGBTWarp(flat).rgb_sample_points(plane=Plane((0, 1, 0), 1.0))
+    assert np.array_equal(ok_g.numpy(), np.repeat((np.arange(H) > 24)[:, None], W, 1))
     ones = RigCalibration(rgb=RGB0, thermal=TH0, extrinsics=Extrinsics(np.eye(3), [0.1, 0, 0]))
     assert bool(RGBTWarp(ones).rgb_sample_points(plane=Plane((0, 0, 1), math.inf))[1].all())
 
@@ -408,7 +419,7 @@ def test_plane_map_where_the_rgb_lens_folds():
     pts, ok = warp.rgb_sample_points(plane=plane)
     Hm = plane_h(cal, np.array(plane.normal), plane.distance_m)
     f = 1 / math.sqrt(2.7)
-    truth, near = coarse_truth(rgb, Hm, f)
+    truth, near = coarse_truth(cal, plane, f)
     r = radius(rgb, apply_h(np.linalg.inv(Hm), out_pixels())[0]).reshape(H, W)
     gy, gx = np.mgrid[0:7, 0:9] * 8.0
     r_grid = radius(rgb, apply_h(np.linalg.inv(Hm), np.stack([gx.ravel(), gy.ravel()], 1))[0])
@@ -420,26 +431,42 @@ def test_plane_map_where_the_rgb_lens_folds():
     np.testing.assert_allclose(pts.double().numpy()[sel], truth[sel], rtol=0, atol=2e-4)
 
 
-def test_plane_map_small_output_is_exact_and_folds_need_the_right_search():
-    """Outputs under 3 coarse cells on an axis are distorted exactly; a wide thermal view (radii to 1.3 and more) and an
-    RGB fold at r = 1.2, found only by searching the RGB lens beyond 1.05 times the radius."""
-    rgb = CameraModel((96, 72), [[30, 0, 47.5], [0, 30, 35.5], [0, 0, 1]], [-1 / (3 * 1.44), 0, 0, 0, 0])
-    for w, h in ((64, 20), (20, 64), (64, 48)):
-        th = CameraModel((w, h), [[25, 0, (w - 1) / 2], [0, 25, (h - 1) / 2], [0, 0, 1]], np.zeros(5))
-        cal = RigCalibration(rgb=rgb, thermal=th, extrinsics=Extrinsics(np.eye(3), [0.05, 0, 0]))
-        warp = RGBTWarp(cal)
-        plane = Plane((0, 0, 1), 4.0)
-        pts, ok = warp.rgb_sample_points(plane=plane)
-        Hm = plane_h(cal, np.array(plane.normal), plane.distance_m)
-        und = apply_h(np.linalg.inv(Hm), out_pixels(w, h))[0]
-        r = radius(rgb, und).reshape(h, w)
-        band = np.abs(r - 1.2) < 3e-4
-        assert (r > 1.2).sum() > 30 and r.max() > 1.25
-        assert np.array_equal(ok.numpy()[~band], (r < 1.2)[~band]), (w, h)
-        if w < 24 or h < 24:
-            exact = distort(rgb, und).reshape(h, w, 2)
-            sel = ok.numpy()
-            np.testing.assert_allclose(pts.double().numpy()[sel], exact[sel], rtol=0, atol=1e-4)
+@pytest.mark.parametrize("size, fold, f", [
+    ((64, 20), 1.2, 25.0), ((21, 63), 1.2, 25.0), ((24, 40), 1.2, 25.0), ((40, 24), 1.2, 25.0),
+    ((65, 50), 1.2, 25.0), ((66, 49), 1.2, 25.0), ((64, 20), 0.95, 33.6), ((128, 96), 1.200276, 50.0)])
+def test_plane_map_sizes_and_the_lens_fold_search(size, fold, f):
+    """Outputs under 3 coarse cells (24 px) on an axis are distorted exactly, others on the coarse grid (sizes
+    of 8k + 1 and 8k + 2 pixels too); an RGB fold at r = 1.2 (radii to 1.6) or 0.95 (radii to 0.99): the limit is
+    searched on the RGB lens up to 1.05 times the next power of two of 8 r, on 20001 samples (one step: 1.05e-4
+    here), so only pixels within 1.5 steps of the fold may go either way. The last case puts the fold
+    0.45 of a step of a 16 times longer search past a sample, where such a search would stop short of it."""
+    w, h = size
+    rgb = CameraModel((96, 72), [[30, 0, 47.5], [0, 30, 35.5], [0, 0, 1]], [-1 / (3 * fold**2), 0, 0, 0, 0])
+    th = CameraModel((w, h), [[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]], np.zeros(5))
+    cal = RigCalibration(rgb=rgb, thermal=th, extrinsics=Extrinsics(np.eye(3), [0.05, 0, 0]))
+    warp = RGBTWarp(cal)
+    plane = Plane((0, 0, 1), 4.0)
+    pts, ok = warp.rgb_sample_points(plane=plane)
+    Hm = plane_h(cal, np.array(plane.normal), plane.distance_m)
+    und = apply_h(np.linalg.inv(Hm), out_pixels(w, h))[0]
+    r = radius(rgb, und).reshape(h, w)
+    band = np.abs(r - fold) < 1.6e-4
+    assert np.array_equal(ok.numpy()[~band], (r < fold)[~band])
+    sel = ok.numpy()
+    if w < 24 or h < 24:
+        truth = distort(rgb, und).reshape(h, w, 2)
+    else:
+        truth, _ = coarse_truth(cal, plane, fold, w, h)
+        assert np.abs(truth - distort(rgb, und).reshape(h, w, 2))[sel].max() > 0.01  # interpolated, not exact
+    np.testing.assert_allclose(pts.double().numpy()[sel], truth[sel], rtol=0, atol=2e-4)
+    seen = sel & inside(truth, rgb.image_size)
+    assert np.array_equal(warp.valid_mask(plane=plane)[0, 0].numpy(), seen)
+    if fold == 1.2:
+        assert (r > 1.2).sum() > 30 or r.max() < 1.0
+    elif fold == 0.95:
+        assert 0.96 < r.max() <= 1.0 and (r > 0.96).sum() > 10
+    else:
+        assert ((r > 1.19952) & (r < fold - 1.6e-4)).sum() > 2
 
 
 def test_plane_cache_keeps_the_four_latest(warp):
@@ -497,7 +524,8 @@ def test_depth_of_a_plane_registered_to_the_rgb_camera(warp):
         pts, ok = warp.rgb_sample_points(depth=torch.from_numpy(depth))
         assert ok.dtype == torch.bool and pts.shape == (H, W, 2)
         sel = ok.numpy()
-        assert (sel & ~seen_rgb).sum() == 0 and sel.sum() > 0.9 * seen_rgb.sum()
+        # all that the RGB image sees, but for 2 pixels at half scale (depth pixels centred on (i + 0.5) / s - 0.5)
+        assert (sel & ~seen_rgb).sum() == 0 and (seen_rgb & ~sel).sum() <= (0 if s == 1 else 3)
         err = np.abs(pts.double().numpy() - exact)[sel].max()
         assert err < tol, (s, err)  # a tilted plane's depth, bilinear between pixels, one refinement step
     # no depth in the left third: nothing there is valid; a depth image must be 2-D of the camera's aspect
@@ -528,3 +556,29 @@ def test_depth_registered_to_the_thermal_camera():
         assert sel.sum() > 0.9 * th_seen.sum() and (sel & ~th_seen).sum() == 0
         err = np.abs(pts.double().numpy() - exact)[sel].max()
         assert err < tol, (s, err)
+    depth[:, :8] = 0  # no depth left of thermal column 16 (at half scale): those output pixels are not valid
+    _, ok = warp.rgb_sample_points(depth=depth)
+    u_t = distort(TH, out_pixels())[:, 0].reshape(H, W)
+    assert not ok.numpy()[u_t < 15].any() and ok.numpy()[(u_t > 17) & th_seen].mean() > 0.9
+
+
+def test_plane_map_where_the_plane_passes_the_rgb_camera():
+    """A wall 0.3 m beside a rig whose thermal camera sits 0.5 m behind the RGB one: near the line where the wall
+    meets the RGB camera's centre plane, H^-1 sends neighbouring grid points far outside the RGB image (or to
+    the other side of it, from behind), where the lens displacement is large; interpolating from them put pixels
+    inside the RGB image up to 6.2 px off (a bug): those pixels get the exact distortion."""
+    rgb = CameraModel((96, 72), [[80, 0, 47.5], [0, 80, 35.5], [0, 0, 1]], [-0.03, 0, 0, 0, 0])  # fold r = 3.33
+    R = rotation_matrix(0.01, 0.02, -0.01)
+    cal = RigCalibration(rgb=rgb, thermal=TH0, extrinsics=Extrinsics(R, -R @ np.array([0.1, 0.0, -0.5])))
+    warp = RGBTWarp(cal)
+    plane = Plane((1.0, 0.0, 0.0), 0.3)
+    pts, ok = warp.rgb_sample_points(plane=plane)
+    truth, near = coarse_truth(cal, plane, 1 / math.sqrt(0.09))
+    und = apply_h(np.linalg.inv(plane_h(cal, np.array(plane.normal), 0.3)), out_pixels())[0]
+    exact = distort(rgb, und).reshape(H, W, 2)
+    sel = ok.numpy()
+    np.testing.assert_allclose(pts.double().numpy()[sel], truth[sel], rtol=0, atol=2e-4)
+    seen = warp.valid_mask(plane=plane)[0, 0].numpy()
+    assert seen.sum() > 300 and (seen & near).sum() > 50
+    err = np.abs(pts.double().numpy() - exact)[seen].max()
+    assert err < 0.07, err  # measured 0.046 px (before the fix 6.2)
