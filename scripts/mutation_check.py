@@ -178,7 +178,102 @@ EQUIVALENT.update({
 })
 
 # --- equivalent survivors: rgbt/warp.py ---
+_W = "rgbt/warp.py::RGBTWarp."
+_W_SIGN = ("copysign(1.0, z) and copysign(2.0, z) are +-1 and +-2 with the same sign, and z * s == z / s for "
+           "s = +-1: only the sign of the product is compared with 0")
+_W_TIE = ("a radius equal to the lens limit to the last bit: the limit is one of the search's 20001 samples (or inf, "
+          "which no finite radius reaches; an infinite one is dropped by the isfinite tests)")
+_W_NONE = ("the fallback radius when no radius is finite (or no pixel is ok): no comparison with the limit is true "
+           "then (NaN/inf, or masked by ok), whatever the limit")
+_W_DIM = "the tensor is 2-D (N, 2): dim=1 is dim=-1"
+_W_BUCKET = ("the search reaches at most 2.25 instead of 2 times the needed radius (both past the 1.05 times it "
+             "needs): the same first fold, found on a grid at most 2.25 times coarser, so the limit moves by "
+             "< 1.2e-4 of the radius (the original's own step is 1.05e-4 of it)")
+_W_FLOOR = ("the floor applies only to needed radii under 1e-3; both floors search past 1.05 times the needed radius, "
+            "so they find the same fold below it, and any limit above it passes every radius compared with it (all "
+            "<= the needed one)")
+_W_INF = ("a thermal ray exactly perpendicular to the RGB axis (to the last bit): that direction is at infinity for "
+          "the RGB camera, where H^-1's z (the same dot product) is 0 too: the pixel is not finite, a grid point not "
+          "near the image (near_img), either way")
+_W_DEPTH0 = ("a point whose RGB depth is exactly 0 (to the last bit) lies in the RGB camera's centre plane, which H^-1 "
+             "sends to infinity (its z is proportional to that depth): not finite, or (a grid point) far outside the "
+             "image, either way")
+_W_EXTRA = ("a larger coarse grid: the extra rows/columns lie beyond the output, where no pixel has a weight "
+            "(_upsample fills 8 pixels per cell from each grid point on); they enter only all_ok and rc.max, which "
+            "decide whether the exact radial test runs (a no-op when it runs needlessly), and the coarse limit's "
+            "search range (the same fold, within 1.2e-4 of the radius)")
+_W_ALLOK = ("decides whether the exact radial test runs when every grid point is usable (all_ok; otherwise `or` "
+            "short-circuits and it runs): then each pixel's cell has four corners in front of both cameras, where "
+            "H^-1 is projective without a pole, so the cell maps to a convex quadrilateral and a pixel's radius (a "
+            "convex function of it) is at most its corners', already under the limit: the exact test changes "
+            "nothing (up to the fold search's 1e-4 resolution)")
+_W_WEIGHT = ("bilinear weights are products of multiples of 1/8: a pixel's share of unusable grid points is 0 or at "
+             "least 1/64, never exactly 1e-6 nor within (1e-6, 2e-6]")
+_W_Z12 = ("a grid point within 2e-12 of H^-1's z = 0 lands >= 1e8 px away (xy is not also ~0 for a nonsingular "
+          "H^-1): near_img marks it unusable whatever the threshold")
+_W_CLAMP = ("only points within 2e-9 m of the RGB camera's centre plane: either clamp projects them >= 5e8 normalized "
+            "radii off the image (outside it in every output; the depth lookup misses the depth image either way)")
+_W_EDGE = "a grid point exactly on the margin's bound (to the last bit) is the only input that tells > from >="
 EQUIVALENT.update({
+    _W + "_base_maps::in_front = (z * math.copysign(1.0, z_centre)) > 0::24::* -> /": _W_SIGN,
+    _W + "_base_maps::in_front = (z * math.copysign(1.0, z_centre)) > 0::42::1.0 -> 2.0": _W_SIGN,
+    _W + "_base_maps::ok = r < _radial_limit(cam, r_needed)::21::< -> <= (#0)": _W_TIE,
+    _W + "_base_maps::r_needed = float(r[torch.isfinite(r)].max()) if torch.isfinite(r).any() else 1.0::93::"
+    "1.0 -> 2.0": _W_NONE,
+    _W + "_radial_ok::return fin & (r < self._limit(float(r[fin].max()) if fin.any() else 1.0))::22::< -> <= (#0)":
+        _W_TIE,
+    _W + "_radial_ok::return fin & (r < self._limit(float(r[fin].max()) if fin.any() else 1.0))::76::1.0 -> 2.0":
+        _W_NONE,
+    _W + "_radial_ok::r = torch.linalg.norm((undist - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::89::"
+    "drop unary -": _W_DIM,
+    _W + "_limit::bucket = math.ceil(math.log2(max(r_needed, 1e-3) * 8))::59::8 -> 9": _W_BUCKET,
+    _W + "_limit::bucket = math.ceil(math.log2(max(r_needed, 1e-3) * 8))::51::0.001 -> 0.002": _W_FLOOR,
+    _W + "_finish_rgb::ok = ok & torch.isfinite(pts).all(dim=-1)::46::drop unary -": _W_DIM,
+    _W + "_plane_map::front = ray_z > 0::24::> -> >= (#0)": _W_INF,
+    _W + "_plane_map::front_c = ray_zc > 0::26::> -> >= (#0)": _W_INF,
+    _W + "_plane_map::front = (den > 0) & (ray_z * d_t - den * t_z > 0)  # and the RGB depth lam ray_z - t_z > 0::37::"
+    "> -> >= (#0)": _W_DEPTH0,
+    _W + "_plane_map::front_c = (den_c > 0) & (ray_zc * d_t - den_c * t_z > 0)::41::> -> >= (#0)": _W_DEPTH0,
+    _W + "_coarse_size::return math.ceil(h / _COARSE) + 1, math.ceil(w / _COARSE) + 1::40::1 -> 2": _W_EXTRA,
+    _W + "_coarse_size::return math.ceil(h / _COARSE) + 1, math.ceil(w / _COARSE) + 1::68::1 -> 2": _W_EXTRA,
+    _W + "_coarse_size::return math.ceil(h / _COARSE) + 1, math.ceil(w / _COARSE) + 1::25::/ -> *": _W_EXTRA,
+    _W + "_coarse_size::return math.ceil(h / _COARSE) + 1, math.ceil(w / _COARSE) + 1::53::/ -> *": _W_EXTRA,
+    _W + "_distort_coarse::rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::31::"
+    "/ -> *": _W_ALLOK,
+    _W + "_distort_coarse::rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::32::"
+    "- -> +": _W_ALLOK,
+    _W + "_distort_coarse::rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::86::"
+    "drop unary -": _W_DIM,
+    _W + "_distort_coarse::rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::87::"
+    "1 -> 0": _W_ALLOK,
+    _W + "_distort_coarse::rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::87::"
+    "1 -> 2": _W_ALLOK,
+    _W + "_distort_coarse::if not all_ok or self._limit(float(rc.max()) * 1.25) <= float(rc.max()) * 1.25:::25::"
+    "<= -> < (#0)": _W_ALLOK,
+    _W + "_distort_coarse::if not all_ok or self._limit(float(rc.max()) * 1.25) <= float(rc.max()) * 1.25:::37::"
+    "* -> /": _W_ALLOK,
+    _W + "_distort_coarse::if not all_ok or self._limit(float(rc.max()) * 1.25) <= float(rc.max()) * 1.25:::64::"
+    "* -> /": _W_ALLOK,
+    _W + "_distort_coarse::if not all_ok or self._limit(float(rc.max()) * 1.25) <= float(rc.max()) * 1.25:::55::"
+    "1.25 -> 2.5": _W_ALLOK,
+    _W + "_distort_coarse::if not all_ok or self._limit(float(rc.max()) * 1.25) <= float(rc.max()) * 1.25:::82::"
+    "1.25 -> 2.5": _W_ALLOK,
+    _W + "_distort_coarse::near_bad = self._upsample((~okc).to(undist.dtype).reshape(hc, wc, 1))[:, 0] > 1e-6::23::"
+    "> -> >= (#0)": _W_WEIGHT,
+    _W + "_distort_coarse::near_bad = self._upsample((~okc).to(undist.dtype).reshape(hc, wc, 1))[:, 0] > 1e-6::90::"
+    "1e-06 -> 2e-06": _W_WEIGHT,
+    _W + "_distort_coarse::okc = self._radial_ok(uc, (hom[:, 2].abs() > 1e-12) & front_c & near_img)::35::> -> >= (#0)":
+        _W_Z12,
+    _W + "_distort_coarse::okc = self._radial_ok(uc, (hom[:, 2].abs() > 1e-12) & front_c & near_img)::53::"
+    "1e-12 -> 2e-12": _W_Z12,
+    _W + "_distort_coarse::okc = okc & torch.isfinite(dc).all(dim=-1)::47::drop unary -": _W_DIM,
+    _W + "_distort_coarse::ok = ok & torch.isfinite(pts).all(dim=-1)::54::drop unary -": _W_DIM,
+    _W + "_distort_coarse::return pts.reshape(h, w, 2), (ok & torch.isfinite(pts).all(dim=-1)).reshape(h, w)::75::"
+    "drop unary -": _W_DIM,
+    _W + "_depth_map::undist = (X / X[:, 2:].clamp(min=1e-9)) @ K_rgb.T::41::1e-09 -> 2e-09": _W_CLAMP,
+    _W + "_depth_map::uv = (X / X[:, 2:].clamp(min=1e-9)) @ K_rgb.T::45::1e-09 -> 2e-09": _W_CLAMP,
+    _W + "forward::size = (x.shape[-1], x.shape[-2])::41::drop unary -":
+        "forward checked x.ndim == 4 just before: x.shape[2] is x.shape[-2]",
 })
 
 # --- equivalent survivors: rgbt/intrinsics/fit.py ---

@@ -75,6 +75,12 @@ def plane_hits(cal: RigCalibration, n, d: float, w: int = W, h: int = H, p: np.n
     return (nD != 0) & (s > 0) & (C[2] + s * D[:, 2] > 0)
 
 
+def near_image(uc: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Less than a quarter of the image's larger side outside the RGB image's pixel centres (strictly)."""
+    m = 0.25 * max(size)
+    return (uc[:, 0] > -m) & (uc[:, 0] < size[0] - 1 + m) & (uc[:, 1] > -m) & (uc[:, 1] < size[1] - 1 + m)
+
+
 def coarse_truth(cal: RigCalibration, plane: Plane, r_fold: float, w: int = W, h: int = H
                  ) -> tuple[np.ndarray, np.ndarray]:
     """The documented per-sample map: the homography exact at every output pixel, the lens displacement exact on
@@ -89,7 +95,7 @@ def coarse_truth(cal: RigCalibration, plane: Plane, r_fold: float, w: int = W, h
     grid = np.stack([gx.ravel(), gy.ravel()], 1)
     undc, _ = apply_h(H_inv, grid)
     bad = ((radius(cam, undc) >= r_fold) | ~plane_hits(cal, np.array(plane.normal), plane.distance_m, p=grid)
-           | ~inside(undc, cam.image_size, 0.25 * max(cam.image_size))).reshape(hc, wc)
+           | ~near_image(undc, cam.image_size)).reshape(hc, wc)
     disp = np.where(bad.reshape(-1, 1), 0.0, distort(cam, undc) - undc).reshape(hc, wc, 2)
     p = out_pixels(w, h)
     i, j = (p[:, 0] // 8).astype(int), (p[:, 1] // 8).astype(int)
@@ -349,10 +355,10 @@ def test_warp_labels_where_the_lens_folds():
 
 
 # --------------------------------------------------------------------------------------------- planes
-PLANES = [Plane((0, 0, 1), 2.0), Plane((0, 0.6, 0.8), 1.5), Plane((0.3, -0.2, 0.93), 3.0)]
+PLANES = [Plane((0, 0, 1), 2.0), Plane((0, 0.6, 0.8), 1.5), Plane((0.3, -0.2, 0.93), 3.0), Plane((0, 0, 1), math.inf)]
 
 
-@pytest.mark.parametrize("plane", PLANES, ids=["fronto", "ground", "oblique"])
+@pytest.mark.parametrize("plane", PLANES, ids=["fronto", "ground", "oblique", "infinity"])
 def test_plane_maps_by_hand(warp, plane):
     pts, ok = warp.rgb_sample_points(plane=plane)
     assert pts.dtype == torch.float32 and pts.shape == (H, W, 2) and ok.shape == (H, W)
@@ -401,10 +407,16 @@ def test_plane_front_and_behind_both_cameras():
     front = plane_hits(turned, (0, 0, 1), math.inf).reshape(H, W)
     assert 0.1 < front.mean() < 0.9 and np.array_equal(ok_inf.numpy(), front)
     # a ground plane's horizon row (v = c_y: exactly parallel rays, den = 0) never meets it, the rows below do
-    flat = RigCalibration(rgb=RGB0, thermal=CameraModel((W, H), [[32, 0, 32], [0, 32, 24], [0, 0, 1]], np.zeros(5)),
+    # (a grid row too: it is not interpolated from, the rows next to it get the exact distortion)
+    lens = CameraModel((96, 72), [[80, 0, 47.5], [0, 80, 35.5], [0, 0, 1]], [-0.1, 0, 0, 0, 0])
+    flat = RigCalibration(rgb=lens, thermal=CameraModel((W, H), [[32, 0, 32], [0, 32, 24], [0, 0, 1]], np.zeros(5)),
                           extrinsics=Extrinsics(np.eye(3), [0.1, 0, 0]))
-    _, ok_g = RGBTWarp(flat).rgb_sample_points(plane=Plane((0, 1, 0), 1.0))
+    ground = Plane((0, 1, 0), 1.0)
+    pts_g, ok_g = RGBTWarp(flat).rgb_sample_points(plane=ground)
     assert np.array_equal(ok_g.numpy(), np.repeat((np.arange(H) > 24)[:, None], W, 1))
+    truth, near = coarse_truth(flat, ground, 1 / math.sqrt(0.3))
+    assert near[25:32].all()
+    np.testing.assert_allclose(pts_g.double().numpy()[ok_g.numpy()], truth[ok_g.numpy()], rtol=0, atol=2e-4)
     ones = RigCalibration(rgb=RGB0, thermal=TH0, extrinsics=Extrinsics(np.eye(3), [0.1, 0, 0]))
     assert bool(RGBTWarp(ones).rgb_sample_points(plane=Plane((0, 0, 1), math.inf))[1].all())
 
@@ -560,6 +572,10 @@ def test_depth_registered_to_the_thermal_camera():
     _, ok = warp.rgb_sample_points(depth=depth)
     u_t = distort(TH, out_pixels())[:, 0].reshape(H, W)
     assert not ok.numpy()[u_t < 15].any() and ok.numpy()[(u_t > 17) & th_seen].mean() > 0.9
+    # the same with an RGB lens without a fold (the rays without depth would land far off its image)
+    lens_free = RigCalibration(rgb=RGB0, thermal=TH, extrinsics=Extrinsics(R0, T0))
+    _, ok = RGBTWarp(lens_free, depth_camera="thermal").rgb_sample_points(depth=depth)
+    assert not ok.numpy()[u_t < 15].any() and ok.numpy()[(u_t > 17) & th_seen].mean() > 0.9
 
 
 def test_plane_map_where_the_plane_passes_the_rgb_camera():
@@ -582,3 +598,52 @@ def test_plane_map_where_the_plane_passes_the_rgb_camera():
     assert seen.sum() > 300 and (seen & near).sum() > 50
     err = np.abs(pts.double().numpy() - exact)[seen].max()
     assert err < 0.07, err  # measured 0.046 px (before the fix 6.2)
+    # a weak lens (fold at r = 12.9, beyond 1.25 times every grid point's radius): the pixels just in front of
+    # the RGB camera's centre plane still go past it (radii to 28, between grid points behind and in front)
+    rgb = CameraModel((96, 72), [[80, 0, 47.5], [0, 80, 35.5], [0, 0, 1]], [-0.002, 0, 0, 0, 0])
+    cal = RigCalibration(rgb=rgb, thermal=TH0, extrinsics=Extrinsics(R, -R @ np.array([0.1, 0.0, -0.5])))
+    _, ok = RGBTWarp(cal).rgb_sample_points(plane=plane)
+    r = radius(rgb, und).reshape(H, W)
+    hits = plane_hits(cal, np.array(plane.normal), 0.3).reshape(H, W)
+    assert (hits & (r > 12.91)).sum() > 30 and np.array_equal(ok.numpy(), hits & (r < 1 / math.sqrt(0.006)))
+
+
+def test_plane_map_grid_points_behind_the_rgb_camera_are_not_interpolated_from():
+    """The thermal camera 4 m behind the RGB one and a wall x = 0.3 - 0.2 z: rays right of the frame's centre meet
+    it behind the RGB camera, and some of those points project into its image (mirrored); grid points there are
+    not interpolated from (the RGB depth changes sign within a cell: H^-1 passes through infinity)."""
+    rgb = CameraModel((96, 72), [[80, 0, 47.5], [0, 80, 35.5], [0, 0, 1]], [-0.1, 0, 0, 0, 0])
+    cal = RigCalibration(rgb=rgb, thermal=TH0, extrinsics=Extrinsics(np.eye(3), [0, 0, 4.0]))
+    n = np.array([1.0, 0, 0.2]) / np.linalg.norm([1.0, 0, 0.2])
+    plane = Plane(tuple(n), 0.3 * n[0])
+    pts, ok = RGBTWarp(cal).rgb_sample_points(plane=plane)
+    truth, near = coarse_truth(cal, plane, 1 / math.sqrt(0.3))
+    sel = ok.numpy()
+    assert sel.sum() > 500 and (sel & near).sum() > 50
+    np.testing.assert_allclose(pts.double().numpy()[sel], truth[sel], rtol=0, atol=2e-4)
+    hc, wc = 7, 9
+    gy, gx = np.mgrid[0:hc, 0:wc] * 8.0
+    grid = np.stack([gx.ravel(), gy.ravel()], 1)
+    behind_but_seen = ~plane_hits(cal, n, plane.distance_m, p=grid) & near_image(
+        apply_h(np.linalg.inv(plane_h(cal, n, plane.distance_m)), grid)[0], rgb.image_size)
+    assert behind_but_seen.sum() >= 3
+
+
+@pytest.mark.parametrize("c_rgb, grid_px, uc", [((55.0, 46.5), (64, 48), (119.0, 94.5)),
+                                                 ((54.5, 47.0), (64, 48), (118.5, 95.0)),
+                                                 ((40.0, 24.0), (0, 0), (-24.0, -24.0))])
+def test_plane_map_grid_points_far_outside_the_rgb_image_are_not_interpolated_from(c_rgb, grid_px, uc):
+    """H^-1 = 2 (p - c_t) + c_rgb exactly (no baseline, dyadic cameras): a grid corner lands on or within half a
+    pixel of the bounds a quarter of the image's size (24 px) past the first and last pixel centres (-24, 119
+    and 95); points beyond them are not interpolated from."""
+    rgb = CameraModel((96, 72), [[64, 0, c_rgb[0]], [0, 64, c_rgb[1]], [0, 0, 1]], [-0.12, 0, 0, 0, 0])
+    th = CameraModel((W, H), [[32, 0, 32], [0, 32, 24], [0, 0, 1]], np.zeros(5))
+    cal = RigCalibration(rgb=rgb, thermal=th, extrinsics=Extrinsics(np.eye(3), [0, 0, 0]))
+    plane = Plane((0, 0, 1), 3.0)
+    pts, ok = RGBTWarp(cal).rgb_sample_points(plane=plane)
+    H_inv = np.linalg.inv(plane_h(cal, (0, 0, 1), 3.0))
+    assert np.array_equal(apply_h(H_inv, np.array([grid_px], np.float64))[0][0], uc)
+    truth, near = coarse_truth(cal, plane, 1 / math.sqrt(0.36))
+    block = near[-7:, -7:] if grid_px[0] else near[:7, :7]
+    assert bool(ok.all()) and block.all()
+    np.testing.assert_allclose(pts.double().numpy(), truth, rtol=0, atol=2e-4)
