@@ -608,14 +608,16 @@ def test_plane_map_where_the_plane_passes_the_rgb_camera():
     assert (hits & (r > 12.91)).sum() > 30 and np.array_equal(ok.numpy(), hits & (r < 1 / math.sqrt(0.006)))
 
 
-def test_plane_map_grid_points_behind_the_rgb_camera_are_not_interpolated_from():
-    """The thermal camera 4 m behind the RGB one and a wall x = 0.3 - 0.2 z: rays right of the frame's centre meet
-    it behind the RGB camera, and some of those points project into its image (mirrored); grid points there are
-    not interpolated from (the RGB depth changes sign within a cell: H^-1 passes through infinity)."""
+@pytest.mark.parametrize("scale", [1.0, 3.0])
+def test_plane_map_grid_points_behind_the_rgb_camera_are_not_interpolated_from(scale):
+    """The thermal camera 4 m behind the RGB one and a wall x = 0.3 - 0.2 z (and the same scene 3 times larger):
+    rays right of the frame's centre meet it behind the RGB camera, and some of those points project into its
+    image (mirrored); grid points there are not interpolated from (the RGB depth changes sign within a cell:
+    H^-1 passes through infinity)."""
     rgb = CameraModel((96, 72), [[80, 0, 47.5], [0, 80, 35.5], [0, 0, 1]], [-0.1, 0, 0, 0, 0])
-    cal = RigCalibration(rgb=rgb, thermal=TH0, extrinsics=Extrinsics(np.eye(3), [0, 0, 4.0]))
+    cal = RigCalibration(rgb=rgb, thermal=TH0, extrinsics=Extrinsics(np.eye(3), [0, 0, 4.0 * scale]))
     n = np.array([1.0, 0, 0.2]) / np.linalg.norm([1.0, 0, 0.2])
-    plane = Plane(tuple(n), 0.3 * n[0])
+    plane = Plane(tuple(n), 0.3 * scale * n[0])
     pts, ok = RGBTWarp(cal).rgb_sample_points(plane=plane)
     truth, near = coarse_truth(cal, plane, 1 / math.sqrt(0.3))
     sel = ok.numpy()
