@@ -13,7 +13,8 @@ assignments likewise; comparison flips (``<`` <-> ``<=``, ``>`` <-> ``>=``, ``==
 ``is not``, ``in`` <-> ``not in``); numeric constants (0 -> 1, 1 -> 0 and 2, other ints +1, floats x2,
 0.0 -> 1.0, 0.5 -> -0.5); ``True`` <-> ``False``; a dropped unary minus or ``not``; ``and`` <-> ``or``;
 ``return x`` -> ``return None``. Not mutated: module-level statements, docstrings, strings, subscript
-indices, ``raise`` statements (messages), and functions in ``SKIP_FUNCTIONS``.
+indices, ``raise`` statements (messages), and functions in ``SKIP_FUNCTIONS``; a module in ``MODULE_FUNCTIONS``
+has only the functions named there mutated (its table row is starred, its json records them).
 
 Usage::
 
@@ -53,17 +54,28 @@ MODULE_TESTS: dict[str, list[str]] = {
     "rgbt/export/shard.py": ["tests/test_mutation_export.py"],
     "rgbt/rig/extrinsics.py": ["tests/test_mutation_extrinsics.py",
                                "tests/test_rig_extrinsics.py::test_extrinsics_rejects_outlier_pairs"],
+    # the export's resume: the folder's bookkeeping (whole module) and the two preparations that use it
+    "rgbt/export/folder.py": ["tests/test_mutation_export_resume.py"],
+    "rgbt/export/run.py": ["tests/test_mutation_export_resume.py"],
+    "rgbt/export/remote.py": ["tests/test_mutation_export_resume.py"],
     "rgbt/calibration.py": ["tests/test_properties_calibration.py", "tests/test_calibration.py"],
     "rgbt/board/symmetry.py": ["tests/test_properties_board.py", "tests/test_board_symmetry.py"],
     "rgbt/board/layout.py": ["tests/test_properties_board.py", "tests/test_board_layout.py"],
     # the warp
-    "rgbt/warp.py": ["tests/test_warp.py", "tests/test_warp_plane.py"],
+    "rgbt/warp.py": ["tests/test_mutation_warp.py"],
     # the intrinsics solver
-    "rgbt/intrinsics/fit.py": ["tests/test_intrinsics_fit.py"],
+    "rgbt/intrinsics/fit.py": ["tests/test_mutation_intrinsics.py"],
     # detection refinement
     "rgbt/detect/refine.py": ["tests/test_detect_refine.py"],
     "rgbt/detect/edges.py": ["tests/test_detect_refine.py"],
     "rgbt/detect/template.py": ["tests/test_detect_refine.py"],
+}
+
+# modules checked only in some functions (module -> qualnames; the table and the json say so): the rest of
+# such a module is not numeric core (run.py and remote.py: the export's driver, only its resume preparation is)
+MODULE_FUNCTIONS: dict[str, set[str]] = {
+    "rgbt/export/run.py": {"_prepare_folder"},
+    "rgbt/export/remote.py": {"_finished_in", "_prepare_store"},
 }
 
 # functions not mutated (module -> qualnames): error-message builders and the like
@@ -174,15 +186,235 @@ EQUIVALENT: dict[str, str] = {
 }
 
 # --- equivalent survivors: rgbt/rig/extrinsics.py, pixels.py, paper.py, export ---
+# checked with a script that swaps each mutant in and compares solve_extrinsics' R, t with the unmutated ones on 5
+# rigs (3 radtan seeds, two fisheye, a rational thermal lens) x 3 methods (stereo, joint, auto)
+_CRIT = ("OpenCV's stopping rule: stereoCalibrate stops on its own convergence test well before 200 iterations and "
+         "below the 1e-12 step; R, t are bit-identical with 201 / 2e-12 on the 5 checked rigs x 3 methods")
+_FD = ("the finite-difference step only steers the Levenberg-Marquardt path, not the minimum (that is set by the "
+       "residuals): a step up to 2x larger, or 1e-7 / max(1, |x|) (board translations are 1-3 m), moves R by "
+       "<= 1.4e-10 and t by <= 4e-10 m on the 5 checked rigs x 3 methods (tests resolve 1e-5 m)")
+_FD_RIG = ("the rig's rotation vector (< 1 rad) and baseline (< 1 m) make max(1, |x|) = 1, so 1e-7 * 1 and 1e-7 / 1 "
+           "are the same step (bit-identical R, t on the 5 checked rigs)")
+_NONEMPTY = ("unreachable: the re-selected set always holds every inlier at or below the inliers' median (at least "
+             "one pair, and both of two since e <= 3 x their mean), so new.sum() is 0 never and 1 only with a single "
+             "pair, where new equals inl and the loop has stopped on the first test already")
+_EXT = "rgbt/rig/extrinsics.py::"
 EQUIVALENT.update({
+    _EXT + "_stereo_calibrate::crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)::61::200 -> "
+    "201": _CRIT,
+    _EXT + "_stereo_calibrate::crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)::66::1e-12 "
+    "-> 2e-12": _CRIT,
+    _EXT + "_stereo_calibrate::obj = [X.reshape(1, -1, 3).astype(np.float64) for X, _, _ in parts]::33::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::p1 = [a.reshape(1, -1, 2).astype(np.float64) for _, a, _ in parts]::32::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::p2 = [b.reshape(1, -1, 2).astype(np.float64) for _, _, b in parts]::32::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::obj = [X.reshape(-1, 1, 3).astype(np.float64) for X, _, _ in views]::30::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::p1 = [a.reshape(-1, 1, 2).astype(np.float64) for _, a, _ in views]::29::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::p2 = [b.reshape(-1, 1, 2).astype(np.float64) for _, _, b in views]::29::1 -> 2": _NEG,
+    _EXT + "_stereo_calibrate::flags = cv2.CALIB_FIX_INTRINSIC if n <= 5 else cv2.CALIB_FIX_INTRINSIC | "
+    "cv2.CALIB_RATIONAL_MODEL::47::<= -> < (#0)":
+        "5 radtan coefficients read as the rational model with k4 = k5 = k6 = 0 are the same lens (the "
+        "divisor is exactly 1): R, t bit-identical on the 3 radtan rigs",
+    _EXT + "_stereo_calibrate::flags = cv2.CALIB_FIX_INTRINSIC if n <= 5 else cv2.CALIB_FIX_INTRINSIC | "
+    "cv2.CALIB_RATIONAL_MODEL::52::5 -> 6":
+        "unreachable: n is 5, 8, 12 or 14 (CameraModel pads 4 coefficients to 5 or 8; OpenCV refuses to "
+        "project with 6 or 7, so no pair pose exists for such a camera)",
+    _EXT + "_joint_refine::for k in range(6):::23::6 -> 7":
+        "a 7th rig column perturbs pair 0's first pose parameter: its rows are overwritten by the per-pair "
+        "loop with the same step, every other pair's residuals are bit-identical, so their difference is the "
+        "0 already there",
+    _EXT + "_joint_refine::h = 1e-7 * max(1.0, abs(x[k]))::16::* -> /": _FD_RIG,
+    _EXT + "_joint_refine::h = 1e-7 * np.maximum(1.0, np.abs(x[cols]))::16::* -> /": _FD,
+    _EXT + "_joint_refine::h = 1e-7 * max(1.0, abs(x[k]))::16::1e-07 -> 2e-07": _FD,
+    _EXT + "_joint_refine::h = 1e-7 * np.maximum(1.0, np.abs(x[cols]))::16::1e-07 -> 2e-07": _FD,
+    _EXT + "_joint_refine::h = 1e-7 * max(1.0, abs(x[k]))::27::1.0 -> 2.0": _FD,
+    _EXT + "_joint_refine::h = 1e-7 * np.maximum(1.0, np.abs(x[cols]))::34::1.0 -> 2.0": _FD,
+    _EXT + "_robust_rig_pose::if np.array_equal(new, inl) or new.sum() < 1:::39::< -> <= (#0)": _NONEMPTY,
+    _EXT + "_robust_rig_pose::if np.array_equal(new, inl) or new.sum() < 1:::51::1 -> 0": _NONEMPTY,
+    _EXT + "_robust_rig_pose::if np.array_equal(new, inl) or new.sum() < 1:::51::1 -> 2": _NONEMPTY,
+    _EXT + "_robust_rig_pose::R, t, info = _joint_refine([pp for pp, k in zip(poses, inl, strict=True) if k], "
+    "rgb, thermal, R, t)::75::True -> False": _STRICT,
+    _EXT + "_candidates::np.random.default_rng(0).permutation(len(used)), min(4, len(used) // 2))::64::// -> /":
+        "np.array_split truncates a float count of sections, and int(n / 2) == n // 2",
+    _EXT + "solve_extrinsics::used = [pp for pp, k in zip(poses, inl, strict=True) if k]::51::True -> False": _STRICT,
+    _EXT + "solve_extrinsics::rejected={pp.name: float(ei) for pp, ei, k in zip(poses, e, inl, strict=True) if "
+    "not k},::80::True -> False": _STRICT,
+    "rgbt/rig/paper.py::homography_paper::_, sv, Vt = np.linalg.svd(A, full_matrices=A.shape[0] < A.shape[1])::"
+    "47::< -> <= (#0)": "unreachable: A has two rows per point, so never 9 rows for its 9 columns (the square case)",
+    "rgbt/pixels.py::radial_limit::bad = np.nonzero(~(np.diff(g) > 0) | ~(den[1:] > 0))[0]::23::> -> >= (#0)":
+        "only a flat step (two bit-identical neighbouring samples of g) tells them apart, and it can only sit at the "
+        "turning point, where the next step falls anyway: the limit moves by one sample (1/20000 of the radius)",
+    "rgbt/pixels.py::radial_limit::bad = np.nonzero(~(np.diff(g) > 0) | ~(den[1:] > 0))[0]::43::> -> >= (#0)":
+        "a denominator exactly 0 at a sample makes g there NaN (np.where above), so the step into it, ~(NaN > 0), is "
+        "flagged at the same index by the first test",
 })
 
 # --- equivalent survivors: rgbt/warp.py ---
+_W = "rgbt/warp.py::RGBTWarp."
+_W_SIGN = ("copysign(1.0, z) and copysign(2.0, z) are +-1 and +-2 with the same sign, and z * s == z / s for "
+           "s = +-1: only the sign of the product is compared with 0")
+_W_TIE = ("a radius equal to the lens limit to the last bit: the limit is one of the search's 20001 samples (or inf, "
+          "which no finite radius reaches; an infinite one is dropped by the isfinite tests)")
+_W_NONE = ("the fallback radius when no radius is finite (or no pixel is ok): no comparison with the limit is true "
+           "then (NaN/inf, or masked by ok), whatever the limit")
+_W_DIM = "the tensor is 2-D (N, 2): dim=1 is dim=-1"
+_W_BUCKET = ("the search reaches at most 2.25 instead of 2 times the needed radius (both past the 1.05 times it "
+             "needs): the same first fold, found on a grid at most 2.25 times coarser, so the limit moves by "
+             "< 1.2e-4 of the radius (the original's own step is 1.05e-4 of it)")
+_W_FLOOR = ("the floor applies only to needed radii under 1e-3; both floors search past 1.05 times the needed radius, "
+            "so they find the same fold below it, and any limit above it passes every radius compared with it (all "
+            "<= the needed one)")
+_W_INF = ("a thermal ray exactly perpendicular to the RGB axis (to the last bit): that direction is at infinity for "
+          "the RGB camera, where H^-1's z (the same dot product) is 0 too: the pixel is not finite, a grid point not "
+          "near the image (near_img), either way")
+_W_DEPTH0 = ("a point whose RGB depth is exactly 0 (to the last bit) lies in the RGB camera's centre plane, which H^-1 "
+             "sends to infinity (its z is proportional to that depth): not finite, or (a grid point) far outside the "
+             "image, either way")
+_W_EXTRA = ("a larger coarse grid: the extra rows/columns lie beyond the output, where no pixel has a weight "
+            "(_upsample fills 8 pixels per cell from each grid point on); they enter only all_ok and rc.max, which "
+            "decide whether the exact radial test runs (a no-op when it runs needlessly), and the coarse limit's "
+            "search range (the same fold, within 1.2e-4 of the radius)")
+_W_ALLOK = ("decides whether the exact radial test runs when every grid point is usable (all_ok; otherwise `or` "
+            "short-circuits and it runs): then each pixel's cell has four corners in front of both cameras, where "
+            "H^-1 is projective without a pole, so the cell maps to a convex quadrilateral and a pixel's radius (a "
+            "convex function of it) is at most its corners', already under the limit: the exact test changes "
+            "nothing (up to the fold search's 1e-4 resolution)")
+_W_WEIGHT = ("bilinear weights are products of multiples of 1/8: a pixel's share of unusable grid points is 0 or at "
+             "least 1/64, never exactly 1e-6 nor within (1e-6, 2e-6]")
+_W_Z12 = ("a grid point within 2e-12 of H^-1's z = 0 lands >= 1e8 px away (xy is not also ~0 for a nonsingular "
+          "H^-1): near_img marks it unusable whatever the threshold")
+_W_CLAMP = ("only points within 2e-9 m of the RGB camera's centre plane: either clamp projects them >= 5e8 normalized "
+            "radii off the image (outside it in every output; the depth lookup misses the depth image either way)")
+_W_EDGE = "a grid point exactly on the margin's bound (to the last bit) is the only input that tells > from >="
 EQUIVALENT.update({
+    _W + "_base_maps::in_front = (z * math.copysign(1.0, z_centre)) > 0::24::* -> /": _W_SIGN,
+    _W + "_base_maps::in_front = (z * math.copysign(1.0, z_centre)) > 0::42::1.0 -> 2.0": _W_SIGN,
+    _W + "_base_maps::ok = r < _radial_limit(cam, r_needed)::21::< -> <= (#0)": _W_TIE,
+    _W + "_base_maps::r_needed = float(r[torch.isfinite(r)].max()) if torch.isfinite(r).any() else 1.0::93::"
+    "1.0 -> 2.0": _W_NONE,
+    _W + "_radial_ok::return fin & (r < self._limit(float(r[fin].max()) if fin.any() else 1.0))::22::< -> <= (#0)":
+        _W_TIE,
+    _W + "_radial_ok::return fin & (r < self._limit(float(r[fin].max()) if fin.any() else 1.0))::76::1.0 -> 2.0":
+        _W_NONE,
+    _W + "_radial_ok::r = torch.linalg.norm((undist - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::89::"
+    "drop unary -": _W_DIM,
+    _W + "_limit::bucket = math.ceil(math.log2(max(r_needed, 1e-3) * 8))::59::8 -> 9": _W_BUCKET,
+    _W + "_limit::bucket = math.ceil(math.log2(max(r_needed, 1e-3) * 8))::51::0.001 -> 0.002": _W_FLOOR,
+    _W + "_finish_rgb::ok = ok & torch.isfinite(pts).all(dim=-1)::46::drop unary -": _W_DIM,
+    _W + "_plane_map::front = ray_z > 0::24::> -> >= (#0)": _W_INF,
+    _W + "_plane_map::front_c = ray_zc > 0::26::> -> >= (#0)": _W_INF,
+    _W + "_plane_map::front = (den > 0) & (ray_z * d_t - den * t_z > 0)  # and the RGB depth lam ray_z - t_z > 0::37::"
+    "> -> >= (#0)": _W_DEPTH0,
+    _W + "_plane_map::front_c = (den_c > 0) & (ray_zc * d_t - den_c * t_z > 0)::41::> -> >= (#0)": _W_DEPTH0,
+    _W + "_coarse_size::return math.ceil(h / _COARSE) + 1, math.ceil(w / _COARSE) + 1::40::1 -> 2": _W_EXTRA,
+    _W + "_coarse_size::return math.ceil(h / _COARSE) + 1, math.ceil(w / _COARSE) + 1::68::1 -> 2": _W_EXTRA,
+    _W + "_coarse_size::return math.ceil(h / _COARSE) + 1, math.ceil(w / _COARSE) + 1::25::/ -> *": _W_EXTRA,
+    _W + "_coarse_size::return math.ceil(h / _COARSE) + 1, math.ceil(w / _COARSE) + 1::53::/ -> *": _W_EXTRA,
+    _W + "_distort_coarse::rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::31::"
+    "/ -> *": _W_ALLOK,
+    _W + "_distort_coarse::rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::32::"
+    "- -> +": _W_ALLOK,
+    _W + "_distort_coarse::rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::86::"
+    "drop unary -": _W_DIM,
+    _W + "_distort_coarse::rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::87::"
+    "1 -> 0": _W_ALLOK,
+    _W + "_distort_coarse::rc = torch.linalg.norm((uc - K[:2, 2]) / torch.stack([K[0, 0], K[1, 1]]), dim=-1)::87::"
+    "1 -> 2": _W_ALLOK,
+    _W + "_distort_coarse::if not all_ok or self._limit(float(rc.max()) * 1.25) <= float(rc.max()) * 1.25:::25::"
+    "<= -> < (#0)": _W_ALLOK,
+    _W + "_distort_coarse::if not all_ok or self._limit(float(rc.max()) * 1.25) <= float(rc.max()) * 1.25:::37::"
+    "* -> /": _W_ALLOK,
+    _W + "_distort_coarse::if not all_ok or self._limit(float(rc.max()) * 1.25) <= float(rc.max()) * 1.25:::64::"
+    "* -> /": _W_ALLOK,
+    _W + "_distort_coarse::if not all_ok or self._limit(float(rc.max()) * 1.25) <= float(rc.max()) * 1.25:::55::"
+    "1.25 -> 2.5": _W_ALLOK,
+    _W + "_distort_coarse::if not all_ok or self._limit(float(rc.max()) * 1.25) <= float(rc.max()) * 1.25:::82::"
+    "1.25 -> 2.5": _W_ALLOK,
+    _W + "_distort_coarse::near_bad = self._upsample((~okc).to(undist.dtype).reshape(hc, wc, 1))[:, 0] > 1e-6::23::"
+    "> -> >= (#0)": _W_WEIGHT,
+    _W + "_distort_coarse::near_bad = self._upsample((~okc).to(undist.dtype).reshape(hc, wc, 1))[:, 0] > 1e-6::90::"
+    "1e-06 -> 2e-06": _W_WEIGHT,
+    _W + "_distort_coarse::okc = self._radial_ok(uc, (hom[:, 2].abs() > 1e-12) & front_c & near_img)::35::> -> >= (#0)":
+        _W_Z12,
+    _W + "_distort_coarse::okc = self._radial_ok(uc, (hom[:, 2].abs() > 1e-12) & front_c & near_img)::53::"
+    "1e-12 -> 2e-12": _W_Z12,
+    _W + "_distort_coarse::okc = okc & torch.isfinite(dc).all(dim=-1)::47::drop unary -": _W_DIM,
+    _W + "_distort_coarse::ok = ok & torch.isfinite(pts).all(dim=-1)::54::drop unary -": _W_DIM,
+    _W + "_distort_coarse::return pts.reshape(h, w, 2), (ok & torch.isfinite(pts).all(dim=-1)).reshape(h, w)::75::"
+    "drop unary -": _W_DIM,
+    _W + "_depth_map::undist = (X / X[:, 2:].clamp(min=1e-9)) @ K_rgb.T::41::1e-09 -> 2e-09": _W_CLAMP,
+    _W + "_depth_map::uv = (X / X[:, 2:].clamp(min=1e-9)) @ K_rgb.T::45::1e-09 -> 2e-09": _W_CLAMP,
+    _W + "forward::size = (x.shape[-1], x.shape[-2])::41::drop unary -":
+        "forward checked x.ndim == 4 just before: x.shape[2] is x.shape[-2]",
 })
 
 # --- equivalent survivors: rgbt/intrinsics/fit.py ---
+_FIT = "rgbt/intrinsics/fit.py::"
+_SV2 = "the points are (M, 2): two singular values, so s[1] is s[-1]"
+_PAD = ("D = start.D[:5] has at most 5 entries, and for exactly 5 the padding is np.zeros(0): padding or not gives "
+        "the same D")
+_GUESS = "flag 1 is cv2.CALIB_USE_INTRINSIC_GUESS, which _pinhole_calibrate ORs into every call anyway"
+# checked on 924 single views (the 5 good ones, every one-repeated-point view, 30 random, 20 near-degenerate clusters,
+# a line) under 4 start cameras: the same views refused, with the same message, for counts 0, 1, 2 and epsilon 0, 1
+_POSE_ITER = ("the pose check holds every intrinsic fixed: OpenCV refuses a view in the pose initialisation, before "
+              "the first iteration, and the iterations move only the poses (no CALIB_CHECK_COND): 0, 1 or 2 of them "
+              "refuse the same views (checked on 924 views under 4 start cameras)")
 EQUIVALENT.update({
+    _FIT + "_obj_img::return ([v.obj.reshape(-1, 1, 3).astype(np.float64) for v in views],::28::1 -> 2": _NEG,
+    _FIT + "_obj_img::[v.uv.reshape(-1, 1, 2).astype(np.float64) for v in views])::27::1 -> 2": _NEG,
+    _FIT + "_pinhole_calibrate::std_i = std_i.reshape(-1)::31::1 -> 2": _NEG,
+    _FIT + "_pinhole_calibrate"
+    "::return _Fit(K, D.reshape(-1), [r.reshape(3) for r in rvecs], [t.reshape(3) for t in tvecs], float(rms), "
+    "std_i)::30::1 -> 2": _NEG,
+    _FIT + "_fit_pinhole::K, D = start.K.copy(), start.D.reshape(-1)[:5].copy()::44::1 -> 2": _NEG,
+    _FIT + "_fit_pinhole"
+    "::fit = _pinhole_calibrate(views, size, start.K.copy(), start.D.reshape(-1)[:n].copy(),::79::1 -> 2": _NEG,
+    _FIT + "_fisheye_once::return _Fit(K1, D1.reshape(-1), [np.asarray(r).reshape(3) for r in rvecs],::32"
+    "::1 -> 2": _NEG,
+    _FIT + "_fisheye_calibrate::D0 = np.zeros(4) if D is None else D.reshape(-1)[:4].copy()::50::1 -> 2": _NEG,
+    _FIT + "_pnp_rms"
+    "::obj, uv = v.obj.reshape(-1, 1, 3).astype(np.float64), v.uv.reshape(-1, 1, 2).astype(np.float64)::33::"
+    "1 -> 2": _NEG,
+    _FIT + "_pnp_rms"
+    "::obj, uv = v.obj.reshape(-1, 1, 3).astype(np.float64), v.uv.reshape(-1, 1, 2).astype(np.float64)::76::"
+    "1 -> 2": _NEG,
+    _FIT + "_find_refused_fisheye_view"
+    "::F.calibrate([v.obj.reshape(-1, 1, 3)], [v.uv.reshape(-1, 1, 2)], size, K.copy(), D.copy(),::40::1 -> 2": _NEG,
+    _FIT + "_find_refused_fisheye_view"
+    "::F.calibrate([v.obj.reshape(-1, 1, 3)], [v.uv.reshape(-1, 1, 2)], size, K.copy(), D.copy(),::66::1 -> 2": _NEG,
+    _FIT + "_project::return uv.reshape(-1, 2)::23::1 -> 2": _NEG,
+    _FIT + "_project"
+    "::uv, _ = cv2.fisheye.projectPoints(obj.reshape(-1, 1, 3), rvec.reshape(3, 1), tvec.reshape(3, 1), K, D)::55::"
+    "1 -> 2": _NEG,
+    _FIT + "_project::uv, _ = cv2.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, K, D)::47::1 -> 2": _NEG,
+    _FIT + "_focal_from_homographies::a = float(A @ b / max(A @ A, 1e-300))::33::1e-300 -> 2e-300":
+        ("the floor only guards A = 0 (every view fronto-parallel: then A @ b = 0 and a = 0 under either floor); a non-"
+         "zero A @ A below 2e-300 needs every constraint row below 1.5e-150, while a non-zero row of products of "
+         "pixel-scale homography entries (findHomography scales H[2, 2] to 1) is at least their rounding, ~1e-16 f^2"),
+    _FIT + "_initial_guess::spread = [v for v in views if np.linalg.svd(v.uv - v.uv.mean(0),"
+    " compute_uv=False)[-1] > 1.0]::87::drop unary -":
+        _SV2,
+    _FIT + "_find_refused_fisheye_view"
+    "::spreads = np.array([np.linalg.svd(v.uv - v.uv.mean(0), compute_uv=False)[-1] for v in views])::77::drop unary -":
+        _SV2,
+    _FIT + "_fit_pinhole::D = np.concatenate([D, np.zeros(5 - len(D))]) if len(D) < 5 else D::53::< -> <= (#0)":
+        _PAD,
+    _FIT + "_fit_pinhole::D = np.concatenate([D, np.zeros(5 - len(D))]) if len(D) < 5 else D::62::5 -> 6":
+        _PAD,
+    _FIT + "_fit_pinhole::fit = _pinhole_calibrate(views, size, K, D, 0, _CRITERIA)::48::0 -> 1":
+        _GUESS,
+    _FIT + "_fit_pinhole::cv2.CALIB_RATIONAL_MODEL if rational else 0, _CRITERIA)::75::0 -> 1":
+        _GUESS,
+    _FIT + "_fisheye_calibrate::D0 = np.zeros(4) if D is None else D.reshape(-1)[:4].copy()::18::4 -> 5":
+        "only D0[0] is read: the first stage starts from [D0[0], 0, 0, 0]",
+    _FIT + "_prefit_view_rms::keep = [v for v, r in zip(views, r0, strict=True) if fin.size and r <= 5 *"
+    " float(np.median(fin))]::48::True -> False":
+        _STRICT + " (r0 = _pnp_rms(views, ...): one RMS per view)",
+    _FIT + "_find_refused_fisheye_view::flags=fixed, criteria=(cv2.TERM_CRITERIA_COUNT, 1, 0))::72::1 -> 0":
+        _POSE_ITER,
+    _FIT + "_find_refused_fisheye_view::flags=fixed, criteria=(cv2.TERM_CRITERIA_COUNT, 1, 0))::72::1 -> 2":
+        _POSE_ITER,
+    _FIT + "_find_refused_fisheye_view::flags=fixed, criteria=(cv2.TERM_CRITERIA_COUNT, 1, 0))::75::0 -> 1":
+        "a TERM_CRITERIA_COUNT criterion: OpenCV does not read its epsilon (same check as the counts: 0 and 1 agree)",
 })
 
 # --- equivalent survivors: rgbt/detect/refine.py, edges.py, template.py ---
@@ -312,8 +544,9 @@ def mutants_of(module: str) -> tuple[list[Mutant], ast.Module, list[str]]:
     lines = src.splitlines()
     out = []
     skip_fns = SKIP_FUNCTIONS.get(module, set())
+    only = MODULE_FUNCTIONS.get(module)
     for qual, fn in _functions(tree):
-        if qual in skip_fns:
+        if qual in skip_fns or (only is not None and qual not in only):
             continue
         skip = _skipped_nodes(fn)
         for i, node in enumerate(_own_nodes(fn)):
@@ -548,8 +781,12 @@ def print_table(results: list[Result]) -> None:
             print(f"{r.module:28s} ERROR: {r.error}")
             continue
         c = _counts(r)
-        print(f"{r.module:28s} {c['mutants']:7d} {c['killed']:6d} {c['survived']:8d} {c['timeout']:7d} "
+        name = r.module + ("*" if r.module in MODULE_FUNCTIONS else "")
+        print(f"{name:28s} {c['mutants']:7d} {c['killed']:6d} {c['survived']:8d} {c['timeout']:7d} "
               f"{c['equivalent']:5d} {c['not run'] + c['skipped']:7d} {c['pct']:7.1f}%")
+    for r in results:
+        if r.module in MODULE_FUNCTIONS:
+            print(f"* {r.module}: only {', '.join(sorted(MODULE_FUNCTIONS[r.module]))} (MODULE_FUNCTIONS)")
 
 
 def _load_result(d: dict[str, Any]) -> Result:
@@ -600,7 +837,8 @@ def main(argv: list[str] | None = None) -> int:
                  "name modules or pass --all / --list")
     if a.list:
         for m in modules:
-            print(f"{m:28s} {len(mutants_of(m)[0]):4d} mutants  tests: {' '.join(MODULE_TESTS[m])}")
+            only = f"functions: {','.join(sorted(MODULE_FUNCTIONS[m]))}  " if m in MODULE_FUNCTIONS else ""
+            print(f"{m:28s} {len(mutants_of(m)[0]):4d} mutants  {only}tests: {' '.join(MODULE_TESTS[m])}")
         return 0
     sys.path.insert(0, str(ROOT))
     os.chdir(ROOT)
@@ -629,6 +867,7 @@ def main(argv: list[str] | None = None) -> int:
     print_table(results)
     if a.json:
         a.json.write_text(json.dumps([{"module": r.module, "error": r.error, "baseline_s": r.baseline_s,
+                                       "functions": sorted(MODULE_FUNCTIONS.get(r.module, ())) or None,
                                        "counts": _counts(r) if not r.error else None,
                                        "mutants": [{**m.__dict__, "key": m.key} for m in r.mutants]}
                                       for r in results], indent=1))
