@@ -18,6 +18,7 @@ not in the installed ``rgbt`` wheel; ``tests/test_realdata.py`` runs it where th
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import sys
@@ -158,10 +159,20 @@ def _log(progress: bool, msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
+_DETECTIONS: dict[tuple[Any, ...], Any] = {}
+
+
 def _detect(path: Path, board: Board, camera: str, **kw: Any) -> Any:
+    """``detect_file``, remembered for this process: the table's checks and the real-data tests read the same
+    photographs several times (each caller gets its own copy)."""
     if board.type != "apriltag_grid":
         kw.setdefault("polarity", "normal")  # a chessboard reads the same in both polarities
-    return detect_file(path, board, camera=camera, **kw)
+    p = Path(path).resolve()
+    st = p.stat() if p.is_file() else None
+    key = (str(p), st and (st.st_size, st.st_mtime_ns), repr(board), camera, tuple(sorted(kw.items())))
+    if key not in _DETECTIONS:
+        _DETECTIONS[key] = detect_file(path, board, camera=camera, **kw)
+    return copy.deepcopy(_DETECTIONS[key])
 
 
 def _calibrate(dets: Sequence[Any], board: Board, model: str, size: tuple[int, int], min_views: int = 4) -> Any:

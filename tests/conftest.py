@@ -178,6 +178,25 @@ SLOW_MODULES = ("test_readme.py",                  # 155 s CPU (xdist worker, wi
                 "test_dataset.py")                 # 26 s
 
 
+# Modules that run on one worker, one after the other (xdist's loadscope hands out these groups as one unit): the
+# real-data modules detect the same photographs, and benchmarks.realdata._detect remembers them per process.
+SCOPE_GROUPS = {"test_realdata.py": "real photographs", "test_realdata_verdict.py": "real photographs",
+                "test_realdata_chessboard_sb.py": "real photographs"}
+
+
+def pytest_xdist_make_scheduler(config, log):
+    """``--dist loadscope`` with SCOPE_GROUPS: a grouped module's scope is its group's name."""
+    if config.getvalue("dist") != "loadscope":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    class _Grouped(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return SCOPE_GROUPS.get(Path(nodeid.split("::", 1)[0]).name) or super()._split_scope(nodeid)
+
+    return _Grouped(config, log)
+
+
 def pytest_collection_modifyitems(config, items):
     """Move the tests of SLOW_MODULES to the front (stable: each module's own order is kept)."""
     rank = {name: k for k, name in enumerate(SLOW_MODULES)}

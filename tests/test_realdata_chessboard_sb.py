@@ -32,8 +32,7 @@ import cv2
 import numpy as np
 import pytest
 
-from benchmarks.realdata import board_for, default_data_dir, sb_corners
-from rgbt.detect import detect_file
+from benchmarks.realdata import _detect, board_for, default_data_dir, sb_corners
 from rgbt.detect.files import read_for_detection
 from rgbt.detect.preprocess import prepare
 from rgbt.utils import list_images, to_gray
@@ -56,7 +55,7 @@ def _compare(files: list[Path], board, camera: str) -> dict:
     """Per view: rgbt's corners matched to SB's (nearest, within 0.4 of a square)."""
     views = []
     for f in files:
-        d = detect_file(f, board, camera=camera, polarity="normal")
+        d = _detect(f, board, camera)  # polarity "normal" for a chessboard; shared with the other real-data tests
         img, cam, _ = read_for_detection(f, camera)
         u8 = prepare(to_gray(img), cam, False, bool(d.info.get("flatten", False)))
         got = sb_corners(u8, board)
