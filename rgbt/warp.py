@@ -529,19 +529,17 @@ class RGBTWarp(torch.nn.Module):
         h, w = t.shape[-2:]
         sc = self._scale(camera, (w, h), scale, images=False)
         maps = self._rgb_maps(plane, depth, 1) if camera == "rgb" else None
-        if maps is None:
-            grid, _ = self._grid(camera, (w, h), sc, torch.device("cpu"), torch.float64)
-            lens_ok = self._base_maps()[camera][1]
+        cpu = torch.device("cpu")
+        if maps is None:  # the fixed plane: the nearest-pixel index is cached like the grids
+            key = ("labels", camera, (w, h), sc)
+            hit = self._grids.get(key)
+            if hit is None:
+                grid, _ = self._grid(camera, (w, h), sc, cpu, torch.float64)
+                hit = self._grids[key] = _nearest_index(grid, w, h, self._base_maps()[camera][1])
         else:
-            grid, _ = _grid_from_map(*maps[0], (w, h), sc, torch.device("cpu"), torch.float64)
-            lens_ok = maps[0][1]
-        uv = (grid[0] + 1.0) * torch.tensor([(w - 1) / 2, (h - 1) / 2], dtype=torch.float64)
-        # OpenCV convention: pixel i covers [i - 0.5, i + 0.5)
-        ix = torch.floor(uv[..., 0] + 0.5)
-        iy = torch.floor(uv[..., 1] + 0.5)
-        seen = (ix >= 0) & (ix <= w - 1) & (iy >= 0) & (iy <= h - 1) & lens_ok
-        flat = (iy.clamp(0, h - 1) * w + ix.clamp(0, w - 1)).to(torch.int64).to(t.device)
-        seen = seen.to(t.device)
+            grid, _ = _grid_from_map(*maps[0], (w, h), sc, cpu, torch.float64)
+            hit = _nearest_index(grid, w, h, maps[0][1])
+        flat, seen = hit[0].to(t.device), hit[1].to(t.device)
         src = t.reshape(*t.shape[:-2], -1).to(torch.int64)
         out = src[..., flat]
         return torch.where(seen, out, torch.full_like(out, fill))
@@ -557,3 +555,15 @@ class RGBTWarp(torch.nn.Module):
     def extra_repr(self) -> str:
         w, h = self.output_size
         return f"output={w}x{h}, distance_m={self.distance_m}, calibration={self.calibration.geometry_hash()}"
+
+
+def _nearest_index(grid: torch.Tensor, w: int, h: int, lens_ok: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """For a ``(1, Ht, Wt, 2)`` float64 grid over a ``w x h`` input: each output pixel's nearest input pixel as a
+    flat index ``(Ht, Wt)`` int64 (clamped) and whether the input sees it ``(Ht, Wt)`` bool."""
+    uv = (grid[0] + 1.0) * torch.tensor([(w - 1) / 2, (h - 1) / 2], dtype=torch.float64)
+    # OpenCV convention: pixel i covers [i - 0.5, i + 0.5)
+    ix = torch.floor(uv[..., 0] + 0.5)
+    iy = torch.floor(uv[..., 1] + 0.5)
+    seen = (ix >= 0) & (ix <= w - 1) & (iy >= 0) & (iy <= h - 1) & lens_ok
+    flat = (iy.clamp(0, h - 1) * w + ix.clamp(0, w - 1)).to(torch.int64)
+    return flat, seen
