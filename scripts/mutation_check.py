@@ -61,9 +61,9 @@ MODULE_TESTS: dict[str, list[str]] = {
     # the intrinsics solver
     "rgbt/intrinsics/fit.py": ["tests/test_intrinsics_fit.py"],
     # detection refinement
-    "rgbt/detect/refine.py": ["tests/test_detect_refine.py"],
-    "rgbt/detect/edges.py": ["tests/test_detect_refine.py"],
-    "rgbt/detect/template.py": ["tests/test_detect_refine.py"],
+    "rgbt/detect/refine.py": ["tests/test_mutation_detect.py"],
+    "rgbt/detect/edges.py": ["tests/test_mutation_detect.py"],
+    "rgbt/detect/template.py": ["tests/test_mutation_detect.py"],
 }
 
 # functions not mutated (module -> qualnames): error-message builders and the like

@@ -1,0 +1,477 @@
+"""Detection refinement (rgbt.detect.refine, edges, template) on small rendered tags with exactly known corners,
+OpenCV's cornerSubPix as the reference for the subpix method, and hand-derived cases for the helpers: written
+to kill the mutants scripts/mutation_check.py plants in those three modules (it runs this file as their subset,
+so everything here is fast: tiny images, cached renders)."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import cv2
+import numpy as np
+import pytest
+from helpers import board_homography, render_board_image, rms_px
+
+import rgbt.detect.edges as edges
+from rgbt.board import Board
+from rgbt.detect import refine_corners
+from rgbt.detect.edges import _blur_from_variance, _fit_lines, _intersect_sides, _side_samples, black_depth
+from rgbt.detect.geometry import MAX_BLUR_PX
+from rgbt.detect.refine import refine_subpix
+from rgbt.detect.tags import tag_cells
+from rgbt.errors import DetectionError
+
+B2 = Board(rows=1, cols=2, tag_size_m=0.08, tag_spacing_m=0.024)  # two tags (ids 0, 1), 8 cells across
+CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 0.001)
+
+# name: board, image size, focal px, rotation (deg), blur sigma px, noise grey levels, inverted
+SCENES = {
+    "tilt": (B2, (260, 160), 1200, (-20, 25, -10), 1.0, 1.0, False),  # ~12 px per cell
+    "inv": (B2, (260, 160), 1200, (15, -20, 8), 1.2, 1.0, True),  # bright tags (raw thermal)
+    "small": (B2, (120, 80), 400, (10, 0, 5), 1.5, 0.5, False),  # ~4 px per cell, blurred: edges cannot measure
+}
+
+
+@functools.lru_cache(maxsize=None)
+def scene(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(image uint8, truth (N, 5, 2) TL TR BR BL centre, start corners (N, 4, 2) = truth + up to 1 px)."""
+    board, size, f, (rx, ry, rz), blur, noise, inv = SCENES[name]
+    H = board_homography(board, size, f, 1.0, rx=rx, ry=ry, rz=rz)
+    img, truth = render_board_image(board, H, size, blur=blur, noise=noise, invert=inv)
+    q0 = truth[:, :4] + np.random.default_rng(0).uniform(-1, 1, truth[:, :4].shape)
+    img.flags.writeable = False
+    return img, truth, q0
+
+
+def diag_centre(q: np.ndarray) -> np.ndarray:
+    """Intersection of the diagonals of quads (N, 4, 2), solved as a 2x2 system per quad."""
+    out = []
+    for p in q:
+        A = np.column_stack([p[2] - p[0], p[1] - p[3]])
+        s = np.linalg.solve(A, p[1] - p[0])
+        out.append(p[0] + s[0] * (p[2] - p[0]))
+    return np.array(out)
+
+
+def subpix_by_hand(img: np.ndarray, q: np.ndarray, win: int) -> np.ndarray:
+    pts = q.astype(np.float32).reshape(-1, 1, 2).copy()
+    cv2.cornerSubPix(img.astype(np.float32), pts, (win, win), (-1, -1), CRIT)
+    return pts.reshape(-1, 2).astype(np.float64)
+
+
+def noise_image(w: int = 60, h: int = 50) -> np.ndarray:
+    """Smoothed noise: texture everywhere, so cornerSubPix moves every point."""
+    return cv2.GaussianBlur(np.random.default_rng(3).uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 2.0)
+
+
+# ============================================================================ rgbt/detect/refine.py
+def test_subpix_is_opencv_with_a_window_of_04_cell():
+    img, truth, q0 = scene("tilt")
+    out = refine_subpix(img.astype(np.float64), q0, 8)  # float64 is converted (cornerSubPix takes 8U or 32F)
+    for i in range(2):
+        side = np.linalg.norm(np.roll(q0[i], -1, axis=0) - q0[i], axis=1).min()
+        win = int(round(0.4 * side / 8))
+        assert win in (4, 5)
+        np.testing.assert_array_equal(out[i], subpix_by_hand(img, q0[i], win))
+    assert rms_px(out - truth[:, :4]) < 0.45  # measured 0.296 (cornerSubPix is biased on blurred tags)
+    # a tag of each size in one call: each gets its own window
+    q2 = np.stack([q0[0], q0[0] * 0.5 + 5.0])
+    out2 = refine_subpix(img, q2, 8)
+    np.testing.assert_array_equal(out2[1], subpix_by_hand(img, q2[1], int(round(0.2 * np.linalg.norm(
+        np.roll(q0[0], -1, axis=0) - q0[0], axis=1).min() / 8))))
+
+
+@pytest.mark.parametrize("side, win", [(400, 15), (12, 2), (100, 5)])
+def test_subpix_window_is_clipped_to_2_15(side, win):
+    b = Board(rows=1, cols=1, tag_size_m=0.08, tag_spacing_m=0.0)
+    img, m = b.render(side / 0.08)
+    t = m * side / 0.08 - 0.5
+    q = np.array([[[t, t], [t + side, t], [t + side, t + side], [t, t + side]]]) + [[0.8, -0.6]]
+    img = cv2.GaussianBlur(img, (0, 0), 1.0)
+    np.testing.assert_array_equal(refine_subpix(img, q, 8)[0], subpix_by_hand(img, q[0], win))
+
+
+def test_subpix_refines_corners_on_the_border_and_skips_quads_outside():
+    b = Board(rows=1, cols=1, tag_size_m=0.08, tag_spacing_m=0.0)
+    img, m = b.render(1025.0)  # the tag spans pixels 20.0 .. 102.0
+    img = cv2.GaussianBlur(img, (0, 0), 1.0)[20:103, 20:103]  # its corners on the image's corners
+    h, w = img.shape
+    q = np.array([[[0.0, 0.6], [81.5, 0.0], [w - 1.0, 81.4], [0.5, h - 1.0]]])  # x = 0, y = 0, x = w-1, y = h-1
+    out = refine_subpix(img, q, 8)
+    np.testing.assert_array_equal(out[0], subpix_by_hand(img, q[0], 4))  # 81 px sides: 0.4 * 10.1 -> 4
+    assert np.abs(out[0] - q[0]).max() > 0.3  # it did move them
+    for k, d in ((0, (-0.01, 0)), (1, (0, -0.01)), (2, (0.01, 0)), (3, (0, 0.01)), (0, (0, np.nan))):
+        qq = q.copy()
+        qq[0, k] += d
+        np.testing.assert_array_equal(refine_subpix(img, qq, 8), qq)  # outside the image: left as given
+
+
+def test_refine_corners_none_empty_and_unknown():
+    img, truth, q0 = scene("tilt")
+    c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, method="none")
+    np.testing.assert_array_equal(c, q0)
+    assert c is not q0
+    np.testing.assert_allclose(ctr, diag_centre(q0), atol=1e-9)
+    assert info == {"methods": {}, "unrefined": []}
+    for method in ("auto", "edges", "template", "subpix"):
+        c, ctr, info = refine_corners(img, np.zeros((0, 4, 2)), np.zeros(0, int), B2, method=method)
+        assert c.shape == (0, 4, 2) and ctr.shape == (0, 2) and info == {"methods": {}, "unrefined": []}
+    with pytest.raises(DetectionError, match="unknown corner refinement"):
+        refine_corners(img, q0, B2.tag_ids, B2, method="apriltag")
+
+
+def test_refine_corners_subpix():
+    img, truth, q0 = scene("tilt")
+    c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, method="subpix")
+    np.testing.assert_array_equal(c, refine_subpix(img, q0, 8))
+    np.testing.assert_allclose(ctr, diag_centre(c), atol=1e-9)
+    assert info == {"methods": {"subpix": 2}, "unrefined": []}
+
+
+def test_refine_corners_edges_and_template_against_truth():
+    img, truth, q0 = scene("tilt")
+    c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, method="edges")
+    assert info["methods"] == {"edges": 2} and info["unrefined"] == []
+    assert rms_px(c - truth[:, :4]) < 0.030  # measured 0.0202
+    assert rms_px(ctr - truth[:, 4]) < 0.026  # measured 0.0170
+    np.testing.assert_allclose(ctr, diag_centre(c), atol=1e-9)  # edges: the diagonals' intersection
+    # blur 1 px on a render area-averaged from 4x (a 1-px box: variance 1/12): sigma sqrt(1 + 1/12) = 1.041
+    assert abs(info["blur_px"] - 1.041) < 0.026  # measured 1.058
+    assert info["blur_px"] == round(info["blur_px"], 3)
+    ca, ctra, infoa = refine_corners(img, q0, B2.tag_ids, B2)  # auto: ~12 px per cell > 6 sigma: edges
+    np.testing.assert_array_equal(ca, c)
+    assert infoa == info
+    c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, method="template")
+    assert info["methods"] == {"template": 2} and info["unrefined"] == []
+    assert rms_px(c - truth[:, :4]) < 0.033  # measured 0.0217
+    assert rms_px(ctr - truth[:, 4]) < 0.013  # measured 0.0084 (the model's own centre)
+    assert abs(info["blur_px"] - 1.041) < 0.027  # measured 1.023
+    # auto with a high threshold: the template runs after the edges, from their corners and blur
+    c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, template_below=20.0)
+    assert info["methods"] == {"template": 2}
+    assert rms_px(c - truth[:, :4]) < 0.033
+
+
+def test_refine_corners_bright_tags():
+    img, truth, q0 = scene("inv")
+    c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, method="edges", dark_tags=False)
+    assert info["methods"] == {"edges": 2}
+    assert rms_px(c - truth[:, :4]) < 0.036  # measured 0.024
+    # with the wrong polarity the edges cannot be measured: cornerSubPix instead, both listed as unrefined
+    c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, method="edges", dark_tags=True)
+    assert info["methods"] == {"subpix": 2} and info["unrefined"] == [0, 1]
+    np.testing.assert_array_equal(c, refine_subpix(img, q0, 8))
+    # auto falls back to the template fit, which reads either polarity
+    c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, dark_tags=True)
+    assert info["methods"] == {"template": 2} and info["unrefined"] == []
+    assert rms_px(c - truth[:, :4]) < 0.027  # measured 0.0177
+
+
+def test_refine_corners_small_blurred_tags():
+    img, truth, q0 = scene("small")
+    c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, method="edges")
+    assert info["methods"] == {"subpix": 2} and info["unrefined"] == [0, 1]
+    np.testing.assert_array_equal(c, refine_subpix(img, q0, 8))
+    np.testing.assert_allclose(ctr, diag_centre(c), atol=1e-9)
+    c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2)
+    assert info["methods"] == {"template": 2} and info["unrefined"] == []
+    assert rms_px(c - truth[:, :4]) < 0.027  # measured 0.0179
+    # the blur is the template's (render blur 1.5, area-averaged: sqrt(2.25 + 1/12) = 1.528)
+    assert abs(info["blur_px"] - 1.528) < 0.01  # measured 1.529
+    c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, method="template")
+    assert rms_px(c - truth[:, :4]) < 0.032  # measured 0.0213
+
+
+def test_refine_corners_degenerate_quads_among_good_ones():
+    img, truth, q0 = scene("tilt")
+    bad = np.array([[[100, 100], [200, 200], [200, 100], [100, 200]]], float)  # a bow tie
+    q = np.concatenate([q0[:1], bad, q0[1:], np.full((1, 4, 2), np.nan)])
+    ids = np.array([0, 5, 1, 6])
+    for method, kw in (("edges", {}), ("auto", {"template_below": 20.0}), ("edges", {"dark_tags": False}),
+                       ("template", {"sigma_px": 3.0})):
+        c, ctr, info = refine_corners(img, q, ids, B2, method=method, **kw)
+        c0, ctr0, info0 = refine_corners(img, q0, B2.tag_ids, B2, method=method, **kw)
+        np.testing.assert_array_equal(c[[0, 2]], c0)
+        np.testing.assert_array_equal(ctr[[0, 2]], ctr0)
+        np.testing.assert_array_equal(c[[1, 3]], q[[1, 3]])
+        np.testing.assert_allclose(ctr[1], [150, 150])  # a bow tie's "diagonals" meet at its mean
+        assert np.isnan(ctr[3]).all()
+        assert info["degenerate"] == [5, 6]
+        assert info["unrefined"] == sorted(info0["unrefined"] + [5, 6])
+        assert info["methods"] == info0["methods"] and info["blur_px"] == info0["blur_px"]
+
+
+def test_subpix_stops_after_50_iterations():
+    # smoothed noise: no corner to converge to, so cornerSubPix runs to its iteration cap at (33.24, 37.63)
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        img = cv2.GaussianBlur(rng.uniform(0, 255, (60, 60)).astype(np.float32), (0, 0), 1.0)
+        p = rng.uniform(15, 45, (4, 2))
+    q = p[2] + np.array([[[0.0, 0.0], [0.0, -25.0], [-25.0, -25.0], [-25.0, 0.0]]])  # 25 px sides, n = 2: window 5
+    out = refine_subpix(img, q, 2)
+    np.testing.assert_array_equal(out[0], subpix_by_hand(img, q[0], 5))
+    pts = q[0].astype(np.float32).reshape(-1, 1, 2).copy()
+    cv2.cornerSubPix(img, pts, (5, 5), (-1, -1), (CRIT[0], 51, CRIT[2]))
+    assert np.abs(pts.reshape(4, 2) - out[0]).max() > 0.01  # a 51st iteration would move it on
+
+
+def test_refine_corners_flat_patch_is_left_unrefined_by_the_edges():
+    flat = np.full((100, 100), 200, np.uint8)
+    q = np.array([[[20, 20], [80, 22], [78, 80], [21, 79]]], float)
+    c, ctr, info = refine_corners(flat, q, np.array([0]), B2, method="edges")
+    np.testing.assert_array_equal(c, q)  # no edge to measure, and cornerSubPix does not move on a flat patch
+    assert info == {"methods": {"subpix": 1}, "unrefined": [0], "blur_px": 1.0}
+
+
+def test_refine_corners_second_edge_pass_only_for_tags_that_moved():
+    img, truth, q0, depth = _edge_inputs("tilt")
+    gap = 0.024 / 0.08 * 8
+    one, _, _ = edges.refine_edges(img, q0, depth, 8, gap, 1.0, 1.0)
+    # from 1 px off: two passes, the second from the first's corners and blur estimate
+    c1, ok1, s1 = edges.refine_edges(img, q0, depth, 8, gap, 1.0, 1.0)
+    c2, _, _ = edges.refine_edges(img, c1, depth, 8, gap, 1.0, s1)
+    c, _, _ = refine_corners(img, q0, B2.tag_ids, B2, method="edges")
+    np.testing.assert_array_equal(c, c2)
+    # one tag 0.3 px off (moves more than 0.2 px: a second pass), the other at the first pass's result
+    q = np.stack([one[0], truth[1, :4] + [0.3, 0.0]])
+    ca, _, sa = edges.refine_edges(img, q, depth, 8, gap, 1.0, 1.0)
+    moved = np.linalg.norm(ca - q, axis=2).max(axis=1)
+    assert moved[0] < 0.2 < moved[1]
+    cb, _, _ = edges.refine_edges(img, ca[1:], depth[1:], 8, gap, 1.0, sa)
+    c, _, _ = refine_corners(img, q, B2.tag_ids, B2, method="edges")
+    np.testing.assert_array_equal(c[0], ca[0])
+    np.testing.assert_array_equal(c[1], cb[0])
+
+
+def test_refine_corners_auto_threshold_in_blur_sigmas():
+    img, truth, q0 = scene("tilt")
+    c, _, info = refine_corners(img, q0, B2.tag_ids, B2, method="edges")
+    bit = np.linalg.norm(np.roll(c, -1, axis=1) - c, axis=2).min(axis=1) / 8  # px per cell: 10.5 and 11.2
+    s = info["blur_px"]
+    for tb, want in ((bit.min() * 0.97 / s, {"edges": 2}), (bit.max() * 1.03 / s, {"template": 2}),
+                     (bit.mean() / s, {"edges": 1, "template": 1})):
+        ca, _, infoa = refine_corners(img, q0, B2.tag_ids, B2, template_below=tb)
+        assert infoa["methods"] == want, tb
+        assert infoa["blur_px"] == info["blur_px"]  # the blur is the edges' estimate whenever they ran
+
+
+@functools.lru_cache(maxsize=None)
+def sharp_scene() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    H = board_homography(B2, (260, 160), 1200, 1.0, rx=-20, ry=25, rz=-10)
+    img, truth = render_board_image(B2, H, (260, 160), blur=0.0, noise=1.0)
+    q0 = truth[:, :4] + np.random.default_rng(0).uniform(-1, 1, truth[:, :4].shape)
+    return img, truth, q0
+
+
+def test_refine_corners_auto_blur_floor():
+    img, truth, q0 = sharp_scene()
+    c, _, info = refine_corners(img, q0, B2.tag_ids, B2, method="edges")
+    assert 0.3 < info["blur_px"] < 0.6  # measured 0.531 (bilinear profiles of a sharp edge)
+    assert rms_px(c - truth[:, :4]) < 0.032  # measured 0.0210
+    # 10.5-11.2 px cells against 19.2 x max(0.531, 0.3) = 10.2 px: edges
+    _, _, info = refine_corners(img, q0, B2.tag_ids, B2, template_below=19.2)
+    assert info["methods"] == {"edges": 2}
+
+
+def test_refine_corners_blur_guess_is_clipped():
+    img, truth, q0 = scene("small")
+    for method in ("template", "edges", "auto"):
+        ref = refine_corners(img, q0, B2.tag_ids, B2, method=method, sigma_px=1.0)
+        for sp in (np.nan, np.inf):
+            c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, method=method, sigma_px=sp)
+            np.testing.assert_array_equal(c, ref[0])
+            assert info == ref[2]
+        lo = refine_corners(img, q0, B2.tag_ids, B2, method=method, sigma_px=0.2)
+        c, ctr, info = refine_corners(img, q0, B2.tag_ids, B2, method=method, sigma_px=0.01)
+        np.testing.assert_array_equal(c, lo[0])
+        assert info == lo[2]
+        if method != "edges":  # the template starts from the guess: a different start, another end point
+            assert np.abs(lo[0] - ref[0]).max() > 1e-6
+
+
+def test_refine_corners_quiet_zone_between_tags():
+    # tags 0.3 cells apart: the edges measure within that gap only; wider profiles would see the neighbour
+    b = Board(rows=1, cols=2, tag_size_m=0.08, tag_spacing_m=0.003)
+    H = board_homography(b, (240, 140), 1200, 1.0, rx=10, ry=-15, rz=4)
+    img, truth = render_board_image(b, H, (240, 140), blur=0.7, noise=0.5)
+    q0 = truth[:, :4] + np.random.default_rng(1).uniform(-0.7, 0.7, truth[:, :4].shape)
+    for method in ("edges", "template"):
+        c, _, info = refine_corners(img, q0, b.tag_ids, b, method=method)
+        assert info["methods"] == {method: 2}
+        print(method, rms_px(c - truth[:, :4]))
+
+
+def test_refine_corners_single_tag_without_spacing():
+    # no spacing: the quiet zone is taken as one cell; a dark frame 1.4 cells outside the tag does not matter
+    b = Board(rows=1, cols=1, tag_size_m=0.08, tag_spacing_m=0.0)
+    H = board_homography(b, (150, 150), 1200, 1.0, rx=8, ry=-12, rz=20)
+    img, truth = render_board_image(b, H, (150, 150), blur=0.8, noise=0.5)
+    q0 = truth[:, :4] + np.random.default_rng(2).uniform(-0.7, 0.7, truth[:, :4].shape)
+    for method in ("edges", "template"):
+        c, _, info = refine_corners(img, q0, b.tag_ids, b, method=method)
+        assert info["methods"] == {method: 1}
+        print(method, rms_px(c - truth[:, :4]))
+
+
+# ============================================================================ rgbt/detect/edges.py
+CELLS4 = np.array([[1, 1, 1, 1], [1, 0, 1, 1], [1, 1, 1, 1], [1, 1, 0, 1]], bool)
+
+
+def test_black_depth_by_hand():
+    # side 0 reads the top row left to right, inward = down; side 1 the right column top to bottom, inward =
+    # left; side 2 the bottom row right to left, inward = up; side 3 the left column bottom to top, inward = right
+    np.testing.assert_array_equal(black_depth(CELLS4), [[4, 1, 3, 4], [4, 2, 4, 1], [4, 0, 2, 4], [2, 4, 1, 4]])
+    assert black_depth(tag_cells("tag36h11", 1, 0)).min() >= 1  # the border is one cell deep at least
+
+
+def test_side_samples_by_hand():
+    u, pts = _side_samples(2, 2)
+    np.testing.assert_array_equal(u, [0.25, 0.75, 1.25, 1.75])
+    np.testing.assert_array_equal(pts[0], [[0.25, 0], [0.75, 0], [1.25, 0], [1.75, 0]])
+    np.testing.assert_array_equal(pts[1], [[2, 0.25], [2, 0.75], [2, 1.25], [2, 1.75]])
+    np.testing.assert_array_equal(pts[2], [[1.75, 2], [1.25, 2], [0.75, 2], [0.25, 2]])
+    np.testing.assert_array_equal(pts[3], [[0, 1.75], [0, 1.25], [0, 0.75], [0, 0.25]])
+
+
+def test_fit_lines_against_polyfit():
+    t = np.array([0.1, 0.3, 0.5, 0.9, 0.7, 0.2, 0.4, 0.5, 0.5, 0.5, 0.2])
+    d = np.array([0.15, 0.25, 0.35, 0.55, 9.0, 1.0, 2.0, 3.0, 3.1, 3.2, 4.0])
+    sid = np.array([0, 0, 0, 0, 0, 1, 1, 2, 2, 2, 4])
+    keep = np.ones(len(t), bool)
+    keep[4] = False  # an outlier left out
+    coef, ok = _fit_lines(sid, t, d, keep, 5)
+    np.testing.assert_allclose(coef[0], np.polyfit(t[:4], d[:4], 1), atol=1e-12)  # d = 0.5 t + 0.1
+    np.testing.assert_allclose(coef[0], [0.5, 0.1], atol=1e-12)
+    # side 1: two points; side 2: three at the same t (no slope); side 3: none; side 4: one
+    np.testing.assert_array_equal(ok, [True, False, False, False, False])
+    np.testing.assert_array_equal(coef[1:], 0.0)
+    keep[4] = True
+    coef, ok = _fit_lines(sid, t, d, keep, 5)
+    np.testing.assert_allclose(coef[0], np.polyfit(t[:5], d[:5], 1), atol=1e-12)
+
+
+def _truncated_variance(s: float, h: float) -> float:
+    x = np.linspace(-h, h, 200001)
+    g = np.exp(-0.5 * (x / s) ** 2)
+    return float((x * x * g).sum() / g.sum())
+
+
+# h = max(1, 1.5 sigma) in the edge fit, so h / sigma >= 1.5; measured errors after the 5 fixed-point steps:
+# -0.032 sigma at h = 1.5 sigma, -0.015 sigma at 1.67 sigma (the uncorrected sqrt(variance) is 26 % / 21 % low)
+@pytest.mark.parametrize("s, h, tol", [(1.0, 1.5, 0.048), (0.6, 1.0, 0.014), (2.0, 3.0, 0.096)])
+def test_blur_from_variance_undoes_the_truncation(s, h, tol):
+    v = _truncated_variance(s, h)
+    var = np.full(9, v)
+    good = np.ones(9, bool)
+    est = _blur_from_variance(var, good, h, 0.77)
+    assert abs(est - s) < tol
+    assert abs(est - s) < 0.2 * abs(math.sqrt(v) - s)
+    good[:2] = False
+    assert _blur_from_variance(var, good, h, 0.77) == 0.77  # 7 good profiles: too few, the guess is kept
+    var[3] = np.nan
+    good[:2] = True
+    assert _blur_from_variance(var * 1.0, good, h, 0.77) == 0.77  # not finite: the guess
+    assert _blur_from_variance(np.full(9, 1e6), np.ones(9, bool), h, 0.77) == MAX_BLUR_PX
+
+
+def test_blur_from_variance_floor():
+    # a variance of 0 (a perfectly sharp edge) is floored at 0.01 px^2 before undoing the truncation
+    est = _blur_from_variance(np.zeros(8), np.ones(8, bool), 1.0, 0.5)
+    a = 10.0
+    shrink = 1 - 2 * a * math.exp(-a * a / 2) / (math.sqrt(2 * math.pi) * math.erf(a / math.sqrt(2)))
+    assert est == pytest.approx(math.sqrt(0.01 / shrink), rel=1e-9)
+
+
+def _square_sides(s: float = 10.0):
+    q = np.array([[[0, 0], [s, 0], [s, s], [0, s]]], float)
+    e = np.array([[[1, 0], [0, 1], [-1, 0], [0, -1]]], float)
+    nrm = np.stack([e[..., 1], -e[..., 0]], axis=-1)  # outward for this clockwise (image y down) square
+    return q, nrm, e, np.full((1, 4), s)
+
+
+def test_intersect_sides_by_hand():
+    q, nrm, e, L = _square_sides()
+    coef = np.zeros((1, 4, 2))
+    coef[0, :, 1] = 1.0  # every side 1 px outward
+    out, ok = _intersect_sides(q, nrm, e, L, coef, np.ones(1, bool), np.full((1, 4), 1.25))
+    np.testing.assert_allclose(out[0], [[-1, -1], [11, -1], [11, 11], [-1, 11]], atol=1e-12)
+    assert ok[0]
+    coef[0, 0, 0] = 0.5  # the top side tilts: offset 1 at TL (t = 0), 1.5 at TR (t = 1)
+    out, ok = _intersect_sides(q, nrm, e, L, coef, np.ones(1, bool), np.full((1, 4), 1.25))
+    np.testing.assert_allclose(out[0], [[-1, -0.95], [11, -1.55], [11, 11], [-1, 11]], atol=1e-12)
+    # a move of exactly 3 px is accepted (the decoder can be off by ~3 px); more is not unless a cell is larger
+    coef = np.zeros((1, 4, 2))
+    coef[0, 3, 1] = 3.0  # the left side 3 px outward
+    out, ok = _intersect_sides(q, nrm, e, L, coef, np.ones(1, bool), np.full((1, 4), 1.25))
+    assert ok[0]
+    np.testing.assert_allclose(out[0], [[-3, 0], [10, 0], [10, 10], [-3, 10]], atol=1e-12)
+    coef[0, 3, 1] = 3.5
+    out, ok = _intersect_sides(q, nrm, e, L, coef, np.ones(1, bool), np.full((1, 4), 1.25))
+    assert not ok[0]
+    np.testing.assert_array_equal(out, q)
+    bit = np.array([[5.0, 3.6, 5.0, 5.0]])
+    out, ok = _intersect_sides(q, nrm, e, L, coef, np.ones(1, bool), bit)  # up to the smallest cell: 3.6 px
+    assert ok[0] and out[0, 0, 0] == pytest.approx(-3.5)
+    coef[0, 3, 1] = 3.7
+    out, ok = _intersect_sides(q, nrm, e, L, coef, np.ones(1, bool), bit)
+    assert not ok[0]
+    # a side not fitted, or a non-finite intersection: the input corners
+    out, ok = _intersect_sides(q, nrm, e, L, np.zeros((1, 4, 2)), np.zeros(1, bool), bit)
+    assert not ok[0]
+    coef[0, 1] = np.nan
+    out, ok = _intersect_sides(q, nrm, e, L, coef, np.ones(1, bool), bit)
+    assert not ok[0]
+    np.testing.assert_array_equal(out, q)
+
+
+def _edge_inputs(name: str):
+    img, truth, q0 = scene(name)
+    depth = np.stack([black_depth(tag_cells("tag36h11", 1, i)) for i in (0, 1)])
+    return img, truth, q0, depth
+
+
+def test_refine_edges_direct():
+    img, truth, q0, depth = _edge_inputs("tilt")
+    gap = 0.024 / 0.08 * 8
+    c, ok, sig = edges.refine_edges(img, q0, depth, 8, gap, 1.0, 1.0)
+    assert ok.all()
+    assert rms_px(c - truth[:, :4]) < 0.030  # measured 0.0198 (one pass from up to 1 px off)
+    assert abs(sig - 1.041) < 0.026  # measured 1.058
+    # no quiet zone around the tags: no profile can be measured; the input back, the blur guess kept
+    c, ok, sig = edges.refine_edges(img, q0, depth, 8, 0.0, 1.0, 1.3)
+    np.testing.assert_array_equal(c, q0)
+    assert c is not q0 and not ok.any() and sig == 1.3
+
+
+def test_refine_edges_in_groups(monkeypatch):
+    img, truth, q0, depth = _edge_inputs("tilt")
+    q = np.concatenate([q0, q0 + 0.3, q0 - 0.2])
+    d = np.concatenate([depth] * 3)
+    gap = 0.024 / 0.08 * 8
+    whole = edges.refine_edges(img, q, d, 8, gap, 1.0, 1.0)
+    sigma = 1.0
+    reach = min(2.5 * sigma + 2.5, 24.0)  # 5 px: samples every 0.25 px over +-5 -> 41 a profile
+    per_tag = 4 * 8 * 5 * (2 * math.ceil(reach / 0.25) + 1)  # 6560 samples a tag at most
+    assert per_tag == 6560
+    calls = []
+    once = edges._refine_edges_once
+
+    def spy(gray, corners, *a):
+        calls.append(len(corners))
+        r = once(gray, corners, *a)
+        return r[0], r[1], 1.0 + len(calls)  # blur 2, 3, 4 from the three groups
+
+    monkeypatch.setattr(edges, "_refine_edges_once", spy)
+    monkeypatch.setattr(edges, "MAX_PROFILE_SAMPLES", 2 * per_tag + 1)
+    c, ok, sig = edges.refine_edges(img, q, d, 8, gap, 1.0, sigma)
+    assert calls == [2, 2, 2] and sig == 3.0
+    np.testing.assert_array_equal(ok, whole[1])
+    monkeypatch.setattr(edges, "MAX_PROFILE_SAMPLES", 2 * per_tag - 1)
+    calls.clear()
+    edges.refine_edges(img, q, d, 8, gap, 1.0, sigma)
+    assert calls == [1] * 6
+    monkeypatch.setattr(edges, "MAX_PROFILE_SAMPLES", 6 * per_tag)
+    calls.clear()
+    edges.refine_edges(img, q, d, 8, gap, 1.0, sigma)
+    assert calls == [6]
