@@ -186,7 +186,40 @@ EQUIVALENT.update({
 })
 
 # --- equivalent survivors: rgbt/detect/refine.py, edges.py, template.py ---
+_DR = "rgbt/detect/refine.py::"
+_ZZ = ("cornerSubPix's zeroZone: OpenCV builds the dead zone only when both components are >= 0 "
+       "(cornersubpix.cpp: `if (zeroZone.width >= 0 && zeroZone.height >= 0 && ...)`), so any pair with a negative "
+       "component is 'no dead zone', like (-1, -1); checked on 20 random patches too")
+_ROLL = ("np.roll by +1 instead of -1 pairs each corner with the other neighbour: the same four sides, so the "
+         "shortest side (and the window / cell size) is the same")
+_SIGN = ("the edge sign scales every profile derivative by 2 (exact in floating point); the edge fit uses it only "
+         "in ratios (centroid, variance, 0.3 x median) and sign tests, so every result is bit-identical")
+_FLOATEQ = "a float threshold met exactly (to the last bit) is the only input that tells the two comparisons apart"
+_SPX = "cornerSubPix(g, pts, (win, win), (-1, -1), crit)"
 EQUIVALENT.update({
+    _DR + "refine_subpix::win = int(np.clip(round(0.4 * bit[i]), 2, 15)) if np.isfinite(bit[i]) else 2::83::2 -> 3":
+        "unreachable: a non-finite cell size needs a non-finite (or > 1e300) corner, and such a quad is skipped "
+        "by the in-image test below before the window is used",
+    _DR + "refine_subpix::cv2." + _SPX + "::46::drop unary -": _ZZ,
+    _DR + "refine_subpix::cv2." + _SPX + "::50::drop unary -": _ZZ,
+    _DR + "refine_subpix::cv2." + _SPX + "::47::1 -> 0": _ZZ,
+    _DR + "refine_subpix::cv2." + _SPX + "::47::1 -> 2": _ZZ,
+    _DR + "refine_subpix::cv2." + _SPX + "::51::1 -> 0": _ZZ,
+    _DR + "refine_subpix::cv2." + _SPX + "::51::1 -> 2": _ZZ,
+    _DR + "refine_subpix::pts = q.astype(np.float32).reshape(-1, 1, 2).copy()::44::1 -> 2":
+        "reshape(-1, 2, 2) of 4 points is a 2x2 two-channel array: OpenCV reads the same 4 Point2f in the same "
+        "order, and the result is reshaped to (4, 2) again",
+    _DR + "refine_subpix::bit = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2).min(axis=1) / n::42::"
+    "drop unary -": _ROLL,
+    _DR + "refine_corners::bit = np.linalg.norm(np.roll(cur, -1, axis=1) - cur, axis=2).min(axis=1) / n::38::"
+    "drop unary -": _ROLL,
+    _DR + "refine_corners::corners = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)::61::1 -> 2": _NEG,
+    _DR + "refine_corners::ids = np.asarray(ids, dtype=np.int64).reshape(-1)::51::1 -> 2": _NEG,
+    _DR + "refine_corners::sign = 1.0 if dark_tags else -1.0::15::1.0 -> 2.0": _SIGN,
+    _DR + "refine_corners::sign = 1.0 if dark_tags else -1.0::38::1.0 -> 2.0": _SIGN,
+    _DR + "refine_corners::again = ~ok_e | (np.linalg.norm(cur - corners, axis=2).max(axis=1) > 0.2)::25::> -> >= (#0)":
+        _FLOATEQ,
+    _DR + "refine_corners::use_t = (bit < template_below * max(sigma, 0.3)) | ~ok_e::17::< -> <= (#0)": _FLOATEQ,
 })
 
 _CMP_FLIP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,

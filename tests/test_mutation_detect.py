@@ -23,6 +23,7 @@ from rgbt.detect.tags import tag_cells
 from rgbt.errors import DetectionError
 
 B2 = Board(rows=1, cols=2, tag_size_m=0.08, tag_spacing_m=0.024)  # two tags (ids 0, 1), 8 cells across
+B1 = Board(rows=1, cols=1, tag_size_m=0.08, tag_spacing_m=0.0)
 CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 0.001)
 
 # name: board, image size, focal px, rotation (deg), blur sigma px, noise grey levels, inverted
@@ -33,7 +34,7 @@ SCENES = {
 }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def scene(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(image uint8, truth (N, 5, 2) TL TR BR BL centre, start corners (N, 4, 2) = truth + up to 1 px)."""
     board, size, f, (rx, ry, rz), blur, noise, inv = SCENES[name]
@@ -256,7 +257,7 @@ def test_refine_corners_auto_threshold_in_blur_sigmas():
         assert infoa["blur_px"] == info["blur_px"]  # the blur is the edges' estimate whenever they ran
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def sharp_scene() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     H = board_homography(B2, (260, 160), 1200, 1.0, rx=-20, ry=25, rz=-10)
     img, truth = render_board_image(B2, H, (260, 160), blur=0.0, noise=1.0)
@@ -288,30 +289,58 @@ def test_refine_corners_blur_guess_is_clipped():
         assert info == lo[2]
         if method != "edges":  # the template starts from the guess: a different start, another end point
             assert np.abs(lo[0] - ref[0]).max() > 1e-6
+            c3 = refine_corners(img, q0, B2.tag_ids, B2, method=method, sigma_px=0.3)[0]
+            assert np.abs(lo[0] - c3).max() > 1e-6
+
+
+def test_refine_corners_tag_too_large_for_the_template():
+    img, m = B1.render(5500.0)  # a 440 px tag: its window (~490 px across) is over MAX_TAG_WINDOW_PX
+    img = cv2.GaussianBlur(img, (0, 0), 1.2)
+    t = m * 5500.0 - 0.5
+    truth = np.array([[[t, t], [t + 440, t], [t + 440, t + 440], [t, t + 440]]])
+    q0 = truth + [[0.8, -0.6], [-0.5, 0.7], [0.6, 0.4], [-0.7, -0.8]]
+    c, ctr, info = refine_corners(img, q0, B1.tag_ids, B1, method="template")
+    np.testing.assert_array_equal(c, q0)  # not fitted, and left as given (no cornerSubPix for "template")
+    assert info["methods"] == {"none": 1} and info["unrefined"] == [0]
+    c, ctr, info = refine_corners(img, q0, B1.tag_ids, B1)  # auto: the edges alone
+    assert info["methods"] == {"edges": 1}
+    assert rms_px(c - truth) < 2.2e-5  # measured 1.47e-5 (axis-aligned, exact render, no noise)
 
 
 def test_refine_corners_quiet_zone_between_tags():
-    # tags 0.3 cells apart: the edges measure within that gap only; wider profiles would see the neighbour
+    # tags 0.3 cells apart: the fits read within that gap only (a 1-cell gap: edges 0.048, template 0.26 px)
     b = Board(rows=1, cols=2, tag_size_m=0.08, tag_spacing_m=0.003)
     H = board_homography(b, (240, 140), 1200, 1.0, rx=10, ry=-15, rz=4)
     img, truth = render_board_image(b, H, (240, 140), blur=0.7, noise=0.5)
     q0 = truth[:, :4] + np.random.default_rng(1).uniform(-0.7, 0.7, truth[:, :4].shape)
-    for method in ("edges", "template"):
+    for method, tol in (("edges", 0.015), ("template", 0.033)):  # measured 0.0099, 0.0221
         c, _, info = refine_corners(img, q0, b.tag_ids, b, method=method)
         assert info["methods"] == {method: 2}
-        print(method, rms_px(c - truth[:, :4]))
+        assert rms_px(c - truth[:, :4]) < tol, method
+
+
+@functools.cache
+def framed_tag() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One tag (5 px cells) of a board without spacing, and everything 0.7 cells or more outside it black."""
+    H = board_homography(B1, (80, 80), 500, 1.0, rx=8, ry=-12, rz=20)
+    img, truth = render_board_image(B1, H, (80, 80), blur=0.8, noise=0.5, dtype=np.float64)
+    yy, xx = np.mgrid[0:80, 0:80]
+    m = np.linalg.inv(H) @ np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)])
+    bx, by = m[0] / m[2], m[1] / m[2]
+    outside = np.maximum(np.maximum(-bx, bx - 0.08), np.maximum(-by, by - 0.08)).reshape(80, 80)  # metres
+    img[outside > 0.007] = 0
+    q0 = truth[:, :4] + np.random.default_rng(2).uniform(-0.7, 0.7, truth[:, :4].shape)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8), truth, q0
 
 
 def test_refine_corners_single_tag_without_spacing():
-    # no spacing: the quiet zone is taken as one cell; a dark frame 1.4 cells outside the tag does not matter
-    b = Board(rows=1, cols=1, tag_size_m=0.08, tag_spacing_m=0.0)
-    H = board_homography(b, (150, 150), 1200, 1.0, rx=8, ry=-12, rz=20)
-    img, truth = render_board_image(b, H, (150, 150), blur=0.8, noise=0.5)
-    q0 = truth[:, :4] + np.random.default_rng(2).uniform(-0.7, 0.7, truth[:, :4].shape)
-    for method in ("edges", "template"):
-        c, _, info = refine_corners(img, q0, b.tag_ids, b, method=method)
-        assert info["methods"] == {method: 1}
-        print(method, rms_px(c - truth[:, :4]))
+    # no spacing: the quiet zone is taken as one cell (with 2 cells the frame 0.7 cells out pulls the edges to
+    # 0.070 px and the template to 0.62 px; with none the edges cannot measure at all)
+    img, truth, q0 = framed_tag()
+    for method, tol in (("edges", 0.039), ("template", 0.025), ("auto", 0.025)):  # measured 0.0260, 0.0164, 0.0168
+        c, _, info = refine_corners(img, q0, B1.tag_ids, B1, method=method)
+        assert info["methods"] == {"edges" if method == "edges" else "template": 1}
+        assert rms_px(c - truth[:, :4]) < tol, method
 
 
 # ============================================================================ rgbt/detect/edges.py
