@@ -20,6 +20,7 @@ from rgbt.detect.edges import _blur_from_variance, _fit_lines, _intersect_sides,
 from rgbt.detect.geometry import MAX_BLUR_PX
 from rgbt.detect.refine import refine_subpix
 from rgbt.detect.tags import tag_cells
+from rgbt.detect.template import _project, _TagModel, _TemplateFit, refine_template, template_batches, template_windows
 from rgbt.errors import DetectionError
 
 B2 = Board(rows=1, cols=2, tag_size_m=0.08, tag_spacing_m=0.024)  # two tags (ids 0, 1), 8 cells across
@@ -478,11 +479,11 @@ def test_refine_edges_in_groups(monkeypatch):
     q = np.concatenate([q0, q0 + 0.3, q0 - 0.2])
     d = np.concatenate([depth] * 3)
     gap = 0.024 / 0.08 * 8
-    whole = edges.refine_edges(img, q, d, 8, gap, 1.0, 1.0)
-    sigma = 1.0
-    reach = min(2.5 * sigma + 2.5, 24.0)  # 5 px: samples every 0.25 px over +-5 -> 41 a profile
-    per_tag = 4 * 8 * 5 * (2 * math.ceil(reach / 0.25) + 1)  # 6560 samples a tag at most
-    assert per_tag == 6560
+    sigma = 2.0
+    whole = edges.refine_edges(img, q, d, 8, gap, 1.0, sigma)
+    reach = min(2.5 * sigma + 2.5, 24.0)  # 7.5 px: samples every 0.25 px over +-7.5 -> 61 a profile
+    per_tag = 4 * 8 * 5 * (2 * math.ceil(reach / 0.25) + 1)  # 4 sides x 8 cells x 5 profiles at most
+    assert per_tag == 9760
     calls = []
     once = edges._refine_edges_once
 
@@ -496,11 +497,295 @@ def test_refine_edges_in_groups(monkeypatch):
     c, ok, sig = edges.refine_edges(img, q, d, 8, gap, 1.0, sigma)
     assert calls == [2, 2, 2] and sig == 3.0
     np.testing.assert_array_equal(ok, whole[1])
-    monkeypatch.setattr(edges, "MAX_PROFILE_SAMPLES", 2 * per_tag - 1)
+    for k in range(3):  # each group on its own
+        np.testing.assert_array_equal(c[2 * k:2 * k + 2], once(img, q[2 * k:2 * k + 2], d[:2], 8, gap, 1.0, sigma)[0])
+    for cap, want in ((2 * per_tag - 1, [1] * 6), (per_tag - 1, [1] * 6), (6 * per_tag, [6]), (5 * per_tag, [5, 1])):
+        monkeypatch.setattr(edges, "MAX_PROFILE_SAMPLES", cap)
+        calls.clear()
+        edges.refine_edges(img, q, d, 8, gap, 1.0, sigma)
+        assert calls == want, cap
+    # a blur so wide that the profile half-length is capped at MAX_PROFILE_HALF_PX (24 px): 193 samples
+    monkeypatch.setattr(edges, "MAX_PROFILE_SAMPLES", 2 * 4 * 8 * 5 * 193)
     calls.clear()
-    edges.refine_edges(img, q, d, 8, gap, 1.0, sigma)
-    assert calls == [1] * 6
-    monkeypatch.setattr(edges, "MAX_PROFILE_SAMPLES", 6 * per_tag)
-    calls.clear()
-    edges.refine_edges(img, q, d, 8, gap, 1.0, sigma)
-    assert calls == [6]
+    edges.refine_edges(img, q, d, 8, gap, 1.0, 15.0)
+    assert calls == [2, 2, 2]
+
+
+def test_refine_edges_mirrored_tags():
+    # a mirrored view lists the corners counter-clockwise: the side normals are flipped to point outward
+    img, truth, q0, depth = _edge_inputs("tilt")
+    gap = 0.024 / 0.08 * 8
+    w = img.shape[1]
+    mirror = np.array([-1.0, 1.0])
+    c, ok, sig = edges.refine_edges(img, q0, depth, 8, gap, 1.0, 1.0)
+    cm, okm, sigm = edges.refine_edges(np.ascontiguousarray(img[:, ::-1]), q0 * mirror + [w - 1, 0], depth, 8, gap,
+                                       1.0, 1.0)
+    assert ok.all() and okm.all()
+    np.testing.assert_allclose(cm * mirror + [w - 1, 0], c, atol=1e-6)
+    assert sigm == pytest.approx(sig, abs=1e-6)
+    c, ctr, info = refine_corners(np.ascontiguousarray(img[:, ::-1]), q0 * mirror + [w - 1, 0], B2.tag_ids, B2,
+                                  method="template")
+    assert info["methods"] == {"template": 2}
+    assert rms_px(c * mirror + [w - 1, 0] - truth[:, :4]) < 0.033  # as unmirrored (measured 0.0217)
+
+
+# ============================================================================ rgbt/detect/template.py
+def _homography() -> np.ndarray:
+    return np.array([[9.0, 1.2, 20.0], [-0.8, 10.0, 15.0], [0.002, -0.003, 1.0]])  # tag cells -> pixels
+
+
+def test_project_against_opencv_and_finite_differences():
+    H = _homography()
+    x = np.array([25.0, 60.0, 41.5, 90.0])
+    y = np.array([20.0, 33.0, 70.25, 88.0])
+    Hi = np.repeat(np.linalg.inv(H).reshape(9, 1), 4, axis=1)
+    pu, pv = _project(Hi, x, y)
+    ref = cv2.perspectiveTransform(np.stack([x, y], 1)[None], np.linalg.inv(H))[0]
+    np.testing.assert_allclose(np.stack([pu, pv], 1), ref, atol=1e-9)
+    pu2, pv2, gu, gv = _project(Hi, x, y, grads=True)
+    np.testing.assert_array_equal(pu2, pu)
+    np.testing.assert_array_equal(pv2, pv)
+    h = 1e-5
+    dux = (_project(Hi, x + h, y)[0] - _project(Hi, x - h, y)[0]) / (2 * h)
+    duy = (_project(Hi, x, y + h)[0] - _project(Hi, x, y - h)[0]) / (2 * h)
+    dvx = (_project(Hi, x + h, y)[1] - _project(Hi, x - h, y)[1]) / (2 * h)
+    dvy = (_project(Hi, x, y + h)[1] - _project(Hi, x, y - h)[1]) / (2 * h)
+    np.testing.assert_allclose(gu, np.hypot(dux, duy), rtol=1e-6)
+    np.testing.assert_allclose(gv, np.hypot(dvx, dvy), rtol=1e-6)
+    Hn = -Hi  # the same homography scaled by -1: the same points, the same gradient lengths (|den|)
+    np.testing.assert_allclose(_project(Hn, x, y, grads=True)[2], gu, rtol=1e-12)
+
+
+CELLS3 = np.array([[[1, 1, 1], [1, 0, 1], [1, 1, 1]], [[1, 0, 1], [1, 1, 1], [1, 1, 0]]], bool)
+
+
+def test_tag_model_grid_and_blur():
+    model = _TagModel(CELLS3, 4, margin=2)
+    assert model.base.shape == (2, 28, 28)
+    np.testing.assert_array_equal(model.base[1], np.pad(np.kron(CELLS3[1], np.ones((4, 4))), 8))
+    su, sv = np.array([0.5, 0.25]), np.array([0.3, 100.0])
+    grids = model.render(su, sv)
+    for k, (sx, sy) in enumerate(((2.0, 1.2), (1.0, 14.0))):  # su * R, sv * R, clipped to half the grid (14)
+        ref = cv2.GaussianBlur(model.base[k], (0, 0), sigmaX=sx, sigmaY=sy, borderType=cv2.BORDER_CONSTANT)
+        np.testing.assert_array_equal(grids[k], ref)
+    g2 = model.render(np.array([0.01, np.nan]), np.array([np.inf, 0.2]))  # 0.3 grid samples at least; nan: wide
+    np.testing.assert_array_equal(g2[0], cv2.GaussianBlur(model.base[0], (0, 0), sigmaX=0.3, sigmaY=14.0,
+                                                          borderType=cv2.BORDER_CONSTANT))
+    np.testing.assert_array_equal(g2[1], cv2.GaussianBlur(model.base[1], (0, 0), sigmaX=14.0, sigmaY=0.8,
+                                                          borderType=cv2.BORDER_CONSTANT))
+
+
+def test_tag_model_keeps_grids_within_02_percent():
+    model = _TagModel(CELLS3, 4)
+    s = np.array([0.5, 0.4])
+    g0 = model.render(s, s).copy()
+    g1 = model.render(s * [1.0015, 1.01], s)  # tag 0 within 0.2 %: its grid kept; tag 1 re-rendered
+    np.testing.assert_array_equal(g1[0], g0[0])
+    fresh = _TagModel(CELLS3, 4).render(s * [1.0015, 1.01], s)
+    np.testing.assert_array_equal(g1[1], fresh[1])
+    assert np.abs(g1[1] - g0[1]).max() > 1e-4
+    g2 = model.render(s * [1.0015, 1.01], s * [1.0, 0.99])
+    np.testing.assert_array_equal(g2[0], g0[0])
+    assert np.abs(g2[1] - g1[1]).max() > 1e-4
+    # small steps add up: a grid is re-rendered once its own blur is 0.2 % off, however it got there
+    g3 = model.render(s * [1.003, 1.01], s * [1.0, 0.99])
+    np.testing.assert_array_equal(g3[0], _TagModel(CELLS3, 4).render(s * [1.003, 1.01], s)[0])
+
+
+def test_tag_model_sample_bilinear_and_derivatives():
+    from scipy.ndimage import map_coordinates
+
+    model = _TagModel(CELLS3, 6)
+    su, sv = np.array([0.3, 0.45]), np.array([0.35, 0.4])
+    grids = model.render(su, sv)
+    rng = np.random.default_rng(4)
+    pu, pv = rng.uniform(-1.5, 4.5, 200), rng.uniform(-1.5, 4.5, 200)
+    tag_of = rng.integers(0, 2, 200)
+    B, dBu, dBv, dBs = model.sample(grids, tag_of, pu, pv, su, sv)
+    (B1_,) = model.sample(grids, tag_of, pu, pv)
+    np.testing.assert_array_equal(B1_, B)
+    # grid sample j sits at tag coordinate (j + 0.5) / R - margin
+    gx, gy = (pu + 2) * 6 - 0.5, (pv + 2) * 6 - 0.5
+    ref = np.array([map_coordinates(grids[t].astype(np.float64), [[b], [a]], order=1)[0]
+                    for t, a, b in zip(tag_of, gx, gy, strict=True)])
+    np.testing.assert_allclose(B, ref, atol=1e-6)
+    h = 1e-6
+    fd_u = (model.sample(grids, tag_of, pu + h, pv)[0] - model.sample(grids, tag_of, pu - h, pv)[0]) / (2 * h)
+    fd_v = (model.sample(grids, tag_of, pu, pv + h)[0] - model.sample(grids, tag_of, pu, pv - h)[0]) / (2 * h)
+    np.testing.assert_allclose(dBu, fd_u, atol=1e-4)  # bilinear: exact within a grid cell
+    np.testing.assert_allclose(dBv, fd_v, atol=1e-4)
+    # the blur derivative (heat equation, grid second differences) against re-rendered grids
+    e = 0.02
+    hi_ = _TagModel(CELLS3, 6).render(su * math.exp(e), sv * math.exp(e))
+    lo_ = _TagModel(CELLS3, 6).render(su * math.exp(-e), sv * math.exp(-e))
+    fd_s = (model.sample(hi_, tag_of, pu, pv)[0] - model.sample(lo_, tag_of, pu, pv)[0]) / (2 * e)
+    err = np.abs(dBs - fd_s)  # of values up to 0.56
+    assert err.max() < 0.16 and np.sqrt((err ** 2).mean()) < 0.039  # measured 0.109, 0.0257
+    # outside the grid the lookup is clipped to its edge (the white margin: 0)
+    far = model.sample(grids, np.array([0, 1]), np.array([-50.0, np.nan]), np.array([1.0, 80.0]))[0]
+    np.testing.assert_allclose(far, 0.0, atol=1e-6)
+
+
+def test_template_windows_by_hand():
+    q = np.array([[[10, 10], [50, 10], [50, 50], [10, 50]],  # 5 px cells: 0.5 cell = 2.5 px of ring
+                  [[-5, 30], [35, 30], [35, 70], [-5, 70]],  # off the left edge: clipped to 0
+                  [[70, 60], [100, 60], [100, 90], [70, 90]],  # 3.75 px cells, past the bottom right: 99 / 79
+                  [[100, 100], [200, 200], [200, 100], [100, 200]]], float)  # a bow tie: none
+    win = template_windows(q, 8, 0.5, (100, 80))
+    np.testing.assert_array_equal(win, [[7, 7, 53, 53], [0, 27, 38, 73], [68, 58, 99, 79], [-1, -1, -1, -1]])
+    assert win.dtype == np.int64
+    far = np.array([[[200, 10], [240, 10], [240, 50], [200, 50]]], float)  # right of a 100 px wide image
+    np.testing.assert_array_equal(template_windows(far, 8, 0.5, (100, 200)), [[-1, -1, -1, -1]])
+    np.testing.assert_array_equal(template_windows(q[3:], 8, 0.5, (100, 80)), [[-1, -1, -1, -1]])
+    # a window over MAX_TAG_WINDOW_PX (160,000 px) is not read: 399 x 399 inclusive is, 401 x 401 not
+    side = 399 - 1 - 2 * 0.5 * 398 / 9  # ring of 0.5 cell of 9 px-ish around 398 px
+    big = np.array([[[0, 0], [398, 0], [398, 398], [0, 398]]], float) + 1.0
+    wb = template_windows(big, 8, 0.0, (1000, 1000))
+    np.testing.assert_array_equal(wb, [[1, 1, 399, 399]])  # 399 x 399 = 159,201 px
+    assert side < 399
+    big2 = np.array([[[0, 0], [400, 0], [400, 400], [0, 400]]], float) + 1.0
+    np.testing.assert_array_equal(template_windows(big2, 8, 0.0, (1000, 1000)), [[-1, -1, -1, -1]])  # 160,801
+
+
+def test_template_batches_by_hand():
+    win = np.array([[0, 0, 9, 9], [-1, -1, -1, -1], [0, 0, 19, 9], [5, 5, 14, 14], [0, 0, 0, 0], [0, 0, 29, 0]])
+    # areas 100, -, 200, 100, 1, 30
+    got = template_batches(win, budget=300)
+    assert [b.tolist() for b in got] == [[0, 2], [3, 4, 5]]
+    assert [b.tolist() for b in template_batches(win, budget=100)] == [[0], [2], [3], [4, 5]]
+    assert [b.tolist() for b in template_batches(win)] == [[0, 2, 3, 4, 5]]
+    assert template_batches(np.full((2, 4), -1)) == []
+
+
+CELLS01 = np.stack([tag_cells("tag36h11", 1, i) for i in (0, 1)])
+
+
+def test_refine_template_empty_unfitted_and_blur_guess():
+    img, truth, q0 = scene("small")
+    out = refine_template(img, np.zeros((0, 4, 2)), CELLS01[:0], 2.4, 1.0)
+    assert [a.shape for a in out] == [(0, 4, 2), (0, 2), (0,), (0,)]
+    centre = truth[:1, :4].mean(axis=1, keepdims=True)
+    tiny = centre + (truth[:1, :4] - centre) * 0.12  # 3.9 px sides: fewer than 30 pixels to fit
+    bad = np.array([[[100, 100], [200, 200], [200, 100], [100, 200]]], float)  # no window at all
+    q = np.concatenate([tiny, bad])
+    for guess, blur_tiny, blur_bad in ((1.0, 1.0, 1.0), (np.nan, 1.0, 1.0), (1e9, MAX_BLUR_PX, MAX_BLUR_PX),
+                                       (0.01, 0.3, 0.2), (0.25, 0.3, 0.25), (0.5, 0.5, 0.5)):
+        c, ctr, ok, blur = refine_template(img, q, CELLS01, 2.4, guess)
+        np.testing.assert_array_equal(c, q)
+        assert not ok.any()
+        np.testing.assert_allclose(ctr[0], diag_centre(tiny)[0], atol=1e-9)
+        np.testing.assert_allclose(blur, [blur_tiny, blur_bad], rtol=1e-12)
+
+
+def test_refine_template_iterations():
+    img, truth, q0 = scene("tilt")
+    c, ctr, ok, blur = refine_template(img, q0, CELLS01, 2.4, 1.0, iterations=0)
+    assert ok.all()
+    np.testing.assert_allclose(c, q0, atol=1e-4)  # the start, through its homography
+    np.testing.assert_allclose(ctr, diag_centre(q0), atol=1e-4)
+    np.testing.assert_array_equal(blur, 1.0)
+    c, ctr, ok, blur = refine_template(img, q0, CELLS01, 2.4, 1.0, iterations=1)
+    assert 0.08 < rms_px(c - truth[:, :4]) < 0.24  # measured 0.160: one damped step from 0.97
+    c, ctr, ok, blur = refine_template(img, q0, CELLS01, 2.4, 1.0, iterations=2)
+    assert rms_px(c - truth[:, :4]) < 0.032  # measured 0.0210
+    c, ctr, ok, blur = refine_template(img, q0, CELLS01, 2.4, 1.0)
+    assert rms_px(c - truth[:, :4]) < 0.033  # measured 0.0217
+    assert np.abs(blur - 1.041).max() < 0.03  # measured 1.025, 1.021
+    # 3.5 px off along x: the trust region walks it back in steps of at most 0.4 cell
+    c, ctr, ok, blur = refine_template(img, truth[:, :4] + [3.5, 0.0], CELLS01, 2.4, 1.0)
+    assert ok.all() and np.abs(c - truth[:, :4]).max() < 0.042  # measured 0.0277
+
+
+def test_refine_template_in_batches(monkeypatch):
+    import rgbt.detect.template as template
+
+    img, truth, q0 = scene("small")
+    whole = refine_template(img, q0, CELLS01, 2.4, 1.0)
+    win = template_windows(q0, 8, 1.0, (img.shape[1], img.shape[0]))
+    area = (win[:, 2] - win[:, 0] + 1) * (win[:, 3] - win[:, 1] + 1)
+    monkeypatch.setattr(template, "MAX_TEMPLATE_BATCH_PX", int(area.max()))  # one tag a batch
+    assert len(template_batches(win)) == 2
+    parts = refine_template(img, q0, CELLS01, 2.4, 1.0)
+    for k in range(2):
+        one = refine_template(img, q0[k:k + 1], CELLS01[k:k + 1], 2.4, 1.0)
+        for a, b in zip(parts, one, strict=True):
+            np.testing.assert_array_equal(a[k], b[0])
+    assert rms_px(parts[0] - truth[:, :4]) < 0.032 and rms_px(whole[0] - truth[:, :4]) < 0.032  # measured 0.0213
+
+
+def test_edges_reject_outlier_profiles():
+    # two dark blobs on tag 0's top edge: their profiles are outliers (0.37 px on its corners if kept)
+    img, truth, q0, depth = _edge_inputs("tilt")
+    im = img.copy()
+    for frac in (0.3, 0.5):
+        p = truth[0, 0] + frac * (truth[0, 1] - truth[0, 0])
+        cv2.circle(im, (int(round(p[0] * 16)), int(round(p[1] * 16))), 32, 40, -1, lineType=cv2.LINE_AA, shift=4)
+    c, ok, sig = edges.refine_edges(im, q0, depth, 8, 0.024 / 0.08 * 8, 1.0, 1.0)
+    assert ok.all()
+    assert np.abs(c[0, :2] - truth[0, :2]).max() < 0.053  # measured 0.0354
+    assert rms_px(c - truth[:, :4]) < 0.034  # measured 0.0226
+
+
+def _distorted_tag(k: float) -> tuple[np.ndarray, np.ndarray]:
+    """A tag seen through a radial lens: undistorted x_u = c + (x_d - c)(1 + k |x_d - c|^2), c = (60, 60), area-
+    averaged from 4x; returns the image and the true distorted TL, TR, BR, BL, centre (5, 2)."""
+    W, s, t, c = 150, 900.0, np.array([70.0, 65.0]), np.array([60.0, 60.0])
+    ppm = 4 * 1.5 * s
+    tex, m = B1.render(ppm)
+    j = (np.arange(4 * W) + 0.5) / 4 - 0.5
+    xd, yd = np.meshgrid(j, j)
+    r2 = (xd - c[0]) ** 2 + (yd - c[1]) ** 2
+    bx, by = (c[0] + (xd - c[0]) * (1 + k * r2) - t[0]) / s, (c[1] + (yd - c[1]) * (1 + k * r2) - t[1]) / s
+    big = cv2.remap(tex, ((bx + m) * ppm - 0.5).astype(np.float32), ((by + m) * ppm - 0.5).astype(np.float32),
+                    cv2.INTER_LINEAR, borderValue=255)
+    img = cv2.resize(big, (W, W), interpolation=cv2.INTER_AREA).astype(np.float64)
+    img = cv2.GaussianBlur(img, (0, 0), 0.8) + np.random.default_rng(0).normal(0, 0.5, img.shape)
+    P = np.array([[0, 0], [0.08, 0], [0.08, 0.08], [0, 0.08], [0.04, 0.04]]) * s + t
+    d = P.copy()
+    for _ in range(50):  # invert the lens by fixed point
+        d = c + (P - c) / (1 + k * ((d - c) ** 2).sum(1, keepdims=True))
+    return np.clip(np.round(img), 0, 255).astype(np.uint8), d
+
+
+def test_refine_template_follows_lens_distortion():
+    img, truth = _distorted_tag(1e-6)
+    # a homography through the true corners misses the true centre by 0.155 px; the side bows recover it
+    Hh = cv2.getPerspectiveTransform(np.float32([[0, 0], [8, 0], [8, 8], [0, 8]]), truth[:4].astype(np.float32))
+    assert np.linalg.norm(cv2.perspectiveTransform(np.float64([[[4, 4]]]), Hh)[0, 0] - truth[4]) > 0.15
+    q0 = truth[None, :4] + np.random.default_rng(1).uniform(-0.7, 0.7, (1, 4, 2))
+    c, ctr, ok, blur = refine_template(img, q0, CELLS01[:1], 1.0, 1.0)
+    assert ok[0]
+    assert rms_px(c[0] - truth[:4]) < 0.082  # measured 0.0549
+    assert np.linalg.norm(ctr[0] - truth[4]) < 0.018  # measured 0.0120
+    assert abs(blur[0] - 0.850) < 0.013  # blur 0.8 with the area average: sqrt(0.64 + 1/12) = 0.850 (measured 0.842)
+
+
+def _fit_state():
+    img, truth, q0 = scene("tilt")
+    win = template_windows(q0, 8, 1.0, (img.shape[1], img.shape[0]))
+    fit = _TemplateFit(img, q0, CELLS01, 2.4, 1.0, win)
+    H, bow, phot = fit.H.copy(), fit.bow.copy(), fit.phot.copy()
+    bow[:] = [[0.3, -0.2, 0.25, 0.1], [-0.2, 0.3, 0.1, -0.25]]  # every term of the state away from 0
+    phot[:, 1:3] = [[5, -3], [-4, 6]]
+    phot[:, 5:8] = [[10, -5, 8], [-6, 4, 7]]
+    phot[:, 8:10] = [[20, -10], [-15, 12]]
+    return fit, H, bow, phot
+
+
+# measured |J - finite difference| / |finite difference| per state column: homography 0.037-0.047 (the grid's
+# piecewise-linear lookup), bows 0.012-0.015, photometry < 1e-4 (linear), blur 0.209 (heat equation on the grid)
+JAC_TOL = [0.07] * 8 + [0.023] * 4 + [1e-4] * 4 + [0.31] + [1e-4] * 5
+
+
+def test_template_jacobian_against_finite_differences():
+    fit, H, bow, phot = _fit_state()
+    I, J = fit.evaluate(H, bow, phot, True)
+    np.testing.assert_array_equal(fit.evaluate(H, bow, phot, False)[0], I)
+    for p in range(fit.NP):
+        h = 1e-3 if p < 12 else (0.02 if p == 16 else 1.0)
+        st = np.zeros((fit.T, fit.NP))
+        st[:, p] = h
+        Ip, _ = fit.evaluate(*fit.apply(H, bow, phot, st), False)
+        Im, _ = fit.evaluate(*fit.apply(H, bow, phot, -st), False)
+        fd = (Ip.astype(np.float64) - Im) / (2 * h)
+        assert np.linalg.norm(J[p] - fd) < JAC_TOL[p] * np.linalg.norm(fd), p

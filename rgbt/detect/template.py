@@ -58,7 +58,7 @@ class _TagModel:
     def render(self, su: np.ndarray, sv: np.ndarray) -> np.ndarray:
         """(T, G, G) blurred grids for per-tag blur widths in cells (su along u, sv along v).
 
-        Tags whose blur changed by less than 0.2% since the last call keep their grid.
+        Tags whose blur is within 0.2% of the one their grid was rendered with keep their grid.
         """
         su, sv = np.asarray(su, np.float64), np.asarray(sv, np.float64)
         out = self._grids.copy() if self._grids is not None else np.empty_like(self.base)
@@ -70,7 +70,11 @@ class _TagModel:
             sx = float(np.clip(su[k] * self.R, 0.3, lim)) if np.isfinite(su[k]) else lim
             sy = float(np.clip(sv[k] * self.R, 0.3, lim)) if np.isfinite(sv[k]) else lim
             out[k] = cv2.GaussianBlur(self.base[k], (0, 0), sigmaX=sx, sigmaY=sy, borderType=cv2.BORDER_CONSTANT)
-        self._grids, self._su, self._sv = out, su.copy(), sv.copy()
+        if self._grids is None:
+            self._su, self._sv = su.copy(), sv.copy()
+        else:  # the blur each grid was rendered with (not the last one asked for: small steps add up)
+            self._su[redo], self._sv[redo] = su[redo], sv[redo]
+        self._grids = out
         return out
 
     def sample(self, grids: np.ndarray, tag_of: np.ndarray, pu: np.ndarray, pv: np.ndarray,
