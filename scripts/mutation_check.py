@@ -45,6 +45,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 
 # module -> the fast tests that exercise it (pytest node ids relative to the repository root)
+_DET = "tests/test_mutation_detect.py::test_"  # detection refinement: each module its own subset, in kill order
 MODULE_TESTS: dict[str, list[str]] = {
     "rgbt/pixels.py": ["tests/test_mutation_pixels.py", "tests/test_properties_pixels.py"],
     "rgbt/rig/paper.py": ["tests/test_mutation_paper.py", "tests/test_rig_paper.py"],
@@ -61,9 +62,34 @@ MODULE_TESTS: dict[str, list[str]] = {
     # the intrinsics solver
     "rgbt/intrinsics/fit.py": ["tests/test_intrinsics_fit.py"],
     # detection refinement
-    "rgbt/detect/refine.py": ["tests/test_mutation_detect.py"],
-    "rgbt/detect/edges.py": ["tests/test_mutation_detect.py"],
-    "rgbt/detect/template.py": ["tests/test_mutation_detect.py"],
+    "rgbt/detect/refine.py": [_DET + t for t in (
+        "refine_corners_edges_and_template_against_truth", "subpix_is_opencv_with_a_window_of_04_cell",
+        "subpix_window_is_clipped_to_2_15", "subpix_refines_corners_on_the_border_and_skips_quads_outside",
+        "refine_corners_none_empty_and_unknown", "refine_corners_subpix", "refine_corners_bright_tags",
+        "refine_corners_small_blurred_tags", "refine_corners_degenerate_quads_among_good_ones",
+        "subpix_stops_after_50_iterations", "refine_corners_flat_patch_is_left_unrefined_by_the_edges",
+        "refine_corners_second_edge_pass_only_for_tags_that_moved", "refine_corners_auto_threshold_in_blur_sigmas",
+        "refine_corners_auto_blur_floor", "refine_corners_blur_guess_is_clipped",
+        "refine_corners_tag_too_large_for_the_template", "refine_corners_quiet_zone_between_tags",
+        "refine_corners_single_tag_without_spacing")],
+    "rgbt/detect/edges.py": [_DET + t for t in (
+        "refine_edges_direct", "refine_corners_edges_and_template_against_truth", "black_depth_by_hand", "side_samples_by_hand",
+        "fit_lines_against_polyfit", "blur_from_variance_undoes_the_truncation", "blur_from_variance_floor",
+        "intersect_sides_by_hand", "refine_edges_in_groups", "refine_edges_mirrored_tags",
+        "edges_reject_outlier_profiles", "refine_corners_bright_tags", "refine_corners_small_blurred_tags",
+        "refine_corners_flat_patch_is_left_unrefined_by_the_edges", "refine_corners_auto_blur_floor",
+        "refine_corners_tag_too_large_for_the_template", "refine_corners_quiet_zone_between_tags",
+        "refine_corners_single_tag_without_spacing")],
+    "rgbt/detect/template.py": [_DET + t for t in (
+        "refine_template_iterations", "template_jacobian_against_finite_differences", "project_against_opencv_and_"
+        "finite_differences", "tag_model_grid_and_blur", "tag_model_keeps_grids_within_02_percent",
+        "tag_model_sample_bilinear_and_derivatives", "template_windows_by_hand", "template_batches_by_hand",
+        "refine_template_empty_unfitted_and_blur_guess", "refine_template_in_batches",
+        "refine_template_follows_lens_distortion", "refine_corners_edges_and_template_against_truth", "refine_corners_bright_tags",
+        "refine_corners_small_blurred_tags", "refine_corners_quiet_zone_between_tags",
+        "refine_corners_single_tag_without_spacing", "refine_edges_mirrored_tags",
+        "refine_corners_blur_guess_is_clipped", "refine_corners_tag_too_large_for_the_template",
+        "refine_corners_degenerate_quads_among_good_ones")],
 }
 
 # functions not mutated (module -> qualnames): error-message builders and the like

@@ -593,8 +593,6 @@ def test_tag_model_keeps_grids_within_02_percent():
 
 
 def test_tag_model_sample_bilinear_and_derivatives():
-    from scipy.ndimage import map_coordinates
-
     model = _TagModel(CELLS3, 6)
     su, sv = np.array([0.3, 0.45]), np.array([0.35, 0.4])
     grids = model.render(su, sv)
@@ -604,10 +602,13 @@ def test_tag_model_sample_bilinear_and_derivatives():
     B, dBu, dBv, dBs = model.sample(grids, tag_of, pu, pv, su, sv)
     (B1_,) = model.sample(grids, tag_of, pu, pv)
     np.testing.assert_array_equal(B1_, B)
-    # grid sample j sits at tag coordinate (j + 0.5) / R - margin
+    # grid sample j sits at tag coordinate (j + 0.5) / R - margin: bilinear weights of the four neighbours
     gx, gy = (pu + 2) * 6 - 0.5, (pv + 2) * 6 - 0.5
-    ref = np.array([map_coordinates(grids[t].astype(np.float64), [[b], [a]], order=1)[0]
-                    for t, a, b in zip(tag_of, gx, gy, strict=True)])
+    i, j = np.floor(gy).astype(int), np.floor(gx).astype(int)
+    wy, wx = gy - i, gx - j
+    g = grids.astype(np.float64)
+    ref = ((1 - wy) * (1 - wx) * g[tag_of, i, j] + (1 - wy) * wx * g[tag_of, i, j + 1]
+           + wy * (1 - wx) * g[tag_of, i + 1, j] + wy * wx * g[tag_of, i + 1, j + 1])
     np.testing.assert_allclose(B, ref, atol=1e-6)
     h = 1e-6
     fd_u = (model.sample(grids, tag_of, pu + h, pv)[0] - model.sample(grids, tag_of, pu - h, pv)[0]) / (2 * h)
