@@ -73,7 +73,8 @@ MODULE_TESTS: dict[str, list[str]] = {
         "refine_corners_tag_too_large_for_the_template", "refine_corners_quiet_zone_between_tags",
         "refine_corners_single_tag_without_spacing")],
     "rgbt/detect/edges.py": [_DET + t for t in (
-        "refine_edges_direct", "refine_corners_edges_and_template_against_truth", "black_depth_by_hand", "side_samples_by_hand",
+        "refine_edges_direct", "refine_corners_edges_and_template_against_truth", "edge_profiles_layout",
+        "edges_and_template_do_not_depend_on_the_intensity_scale", "black_depth_by_hand", "side_samples_by_hand",
         "fit_lines_against_polyfit", "blur_from_variance_undoes_the_truncation", "blur_from_variance_floor",
         "intersect_sides_by_hand", "refine_edges_in_groups", "refine_edges_mirrored_tags",
         "edges_reject_outlier_profiles", "refine_corners_bright_tags", "refine_corners_small_blurred_tags",

@@ -22,9 +22,11 @@ from rgbt.detect.refine import refine_subpix
 from rgbt.detect.tags import tag_cells
 from rgbt.detect.template import _project, _TagModel, _TemplateFit, refine_template, template_batches, template_windows
 from rgbt.errors import DetectionError
+from rgbt.utils import bilinear
 
 B2 = Board(rows=1, cols=2, tag_size_m=0.08, tag_spacing_m=0.024)  # two tags (ids 0, 1), 8 cells across
 B1 = Board(rows=1, cols=1, tag_size_m=0.08, tag_spacing_m=0.0)
+CELLS01 = np.stack([tag_cells("tag36h11", 1, i) for i in (0, 1)])  # the two tags' cells (8 x 8)
 CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 0.001)
 
 # name: board, image size, focal px, rotation (deg), blur sigma px, noise grey levels, inverted
@@ -32,6 +34,7 @@ SCENES = {
     "tilt": (B2, (260, 160), 1200, (-20, 25, -10), 1.0, 1.0, False),  # ~12 px per cell
     "inv": (B2, (260, 160), 1200, (15, -20, 8), 1.2, 1.0, True),  # bright tags (raw thermal)
     "small": (B2, (120, 80), 400, (10, 0, 5), 1.5, 0.5, False),  # ~4 px per cell, blurred: edges cannot measure
+    "tiny": (B2, (110, 70), 360, (5, 10, -5), 0.8, 0.5, False),  # ~3.6 px per cell
 }
 
 
@@ -529,6 +532,58 @@ def test_refine_edges_mirrored_tags():
     assert rms_px(c * mirror + [w - 1, 0] - truth[:, :4]) < 0.033  # as unmirrored (measured 0.0217)
 
 
+def test_edges_and_template_do_not_depend_on_the_intensity_scale():
+    img, truth, q0, depth = _edge_inputs("tilt")
+    a = edges.refine_edges(img.astype(np.float64), q0, depth, 8, 2.4, 1.0, 1.0)
+    b = edges.refine_edges(img / 255.0, q0, depth, 8, 2.4, 1.0, 1.0)  # grey levels 0..1: derivatives below 1
+    assert a[1].all() and b[1].all()
+    np.testing.assert_allclose(b[0], a[0], atol=1e-9)  # measured 3e-14
+    assert b[2] == pytest.approx(a[2], abs=1e-9)
+    a = refine_template(img.astype(np.float64), q0, CELLS01, 2.4, 1.0)
+    b = refine_template(img / 255.0, q0, CELLS01, 2.4, 1.0)
+    assert a[2].all() and b[2].all()
+    np.testing.assert_allclose(b[0], a[0], atol=1.6e-4)  # measured 1.06e-4 (float32 model and Jacobian)
+    np.testing.assert_allclose(b[3], a[3], atol=2.3e-6)  # measured 1.5e-6
+
+
+@pytest.mark.parametrize("name, per_cell", [("tilt", 5), ("framed", 3), ("tiny", 2)])
+def test_edge_profiles_layout(monkeypatch, name, per_cell):
+    """Profiles every ~2 px along the side (ceil(cell / 2 px) per cell, 2 to 5), at cell fractions (j + 0.5) /
+    per_cell, each sampled every 0.25 px along the outward normal, centred on the side."""
+    if name == "framed":
+        img, truth, q0 = framed_tag()
+        gap = 1.0
+    else:
+        img, truth, q0 = scene(name)
+        gap = 2.4
+    depth = black_depth(tag_cells("tag36h11", 1, 0))[None]
+    calls = []
+
+    def spy(gray, x, y):
+        calls.append((x.copy(), y.copy()))
+        return bilinear(gray, x, y)
+
+    monkeypatch.setattr(edges, "bilinear", spy)
+    edges._refine_edges_once(img, q0[:1], depth, 8, gap, 1.0, 1.0)
+    x, y = calls[0]
+    K = x.shape[1] // 2
+    assert x.shape[1] == 2 * K + 1 and len(x) >= 8
+    np.testing.assert_allclose(np.hypot(np.diff(x, axis=1), np.diff(y, axis=1)), 0.25, atol=1e-9)
+    H = cv2.getPerspectiveTransform(np.float32([[0, 0], [8, 0], [8, 8], [0, 8]]), q0[0].astype(np.float32))
+    c = cv2.perspectiveTransform(np.stack([x[:, K], y[:, K]], 1)[None], np.linalg.inv(H.astype(np.float64)))[0]
+    on_side = np.minimum(np.abs(c), np.abs(c - 8)).min(axis=1)
+    np.testing.assert_allclose(on_side, 0.0, atol=1e-6)  # the middle sample on the side
+    along = np.where(np.minimum(np.abs(c[:, 1]), np.abs(c[:, 1] - 8)) < 1e-6, c[:, 0], c[:, 1])
+    frac = along * per_cell - 0.5
+    np.testing.assert_allclose(frac, np.round(frac), atol=1e-6)
+    # outward: the last sample is further from the tag centre than the first
+    ctr = q0[0].mean(axis=0)
+    assert (np.hypot(x[:, -1] - ctr[0], y[:, -1] - ctr[1]) > np.hypot(x[:, 0] - ctr[0], y[:, 0] - ctr[1])).all()
+    # the profiles reach 2.5 sigma + 2.5 px (1.0 px blur: 5 px) where the black is deep enough
+    if name == "tilt":
+        assert K == 20
+
+
 # ============================================================================ rgbt/detect/template.py
 def _homography() -> np.ndarray:
     return np.array([[9.0, 1.2, 20.0], [-0.8, 10.0, 15.0], [0.002, -0.003, 1.0]])  # tag cells -> pixels
@@ -657,8 +712,6 @@ def test_template_batches_by_hand():
     assert [b.tolist() for b in template_batches(win)] == [[0, 2, 3, 4, 5]]
     assert template_batches(np.full((2, 4), -1)) == []
 
-
-CELLS01 = np.stack([tag_cells("tag36h11", 1, i) for i in (0, 1)])
 
 
 def test_refine_template_empty_unfitted_and_blur_guess():
