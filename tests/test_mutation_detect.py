@@ -384,6 +384,16 @@ def test_fit_lines_against_polyfit():
     np.testing.assert_allclose(coef[0], np.polyfit(t[:5], d[:5], 1), atol=1e-12)
 
 
+def test_fit_lines_needs_three_points_and_a_spread():
+    # three points each; det = n sum(t^2) - sum(t)^2 = 6 dt^2 against the bound 1e-9 n^2 = 9e-9
+    t = np.concatenate([0.3 + np.arange(3) * 2e-5, 0.3 + np.arange(3) * 4.5e-5])  # det 2.4e-9 and 1.215e-8
+    d = 0.5 * t + 0.1
+    coef, ok = _fit_lines(np.repeat([0, 1], 3), t, d, np.ones(6, bool), 2)
+    np.testing.assert_array_equal(ok, [False, True])
+    np.testing.assert_allclose(coef[1], [0.5, 0.1], atol=1e-6)
+    np.testing.assert_array_equal(coef[0], 0.0)
+
+
 def _truncated_variance(s: float, h: float) -> float:
     x = np.linspace(-h, h, 200001)
     g = np.exp(-0.5 * (x / s) ** 2)
@@ -780,6 +790,7 @@ def test_edges_reject_outlier_profiles():
     assert rms_px(c - truth[:, :4]) < 0.034  # measured 0.0226
 
 
+@functools.cache
 def _distorted_tag(k: float) -> tuple[np.ndarray, np.ndarray]:
     """A tag seen through a radial lens: undistorted x_u = c + (x_d - c)(1 + k |x_d - c|^2), c = (60, 60), area-
     averaged from 4x; returns the image and the true distorted TL, TR, BR, BL, centre (5, 2)."""
@@ -843,3 +854,42 @@ def test_template_jacobian_against_finite_differences():
         Im, _ = fit.evaluate(*fit.apply(H, bow, phot, -st), False)
         fd = (Ip.astype(np.float64) - Im) / (2 * h)
         assert np.linalg.norm(J[p] - fd) < JAC_TOL[p] * np.linalg.norm(fd), p
+
+
+# measured corner RMS (px) per scene and start (0: truth + up to 1 px at random, 1: 1.5 px, 2: 3 px off on both
+# axes, signs as in 0); the bound is 1.5x
+TABLE = {
+    "edges": {("tilt", 0): 0.0202, ("tilt", 1): 0.0201, ("tilt", 2): 0.0204, ("inv", 0): 0.0240, ("inv", 1): 0.0233,
+              ("inv", 2): 0.0233, ("tiny", 0): 0.0245, ("sharp", 0): 0.0210, ("sharp", 1): 0.0210,
+              ("sharp", 2): 0.0208, ("framed", 0): 0.0260, ("distorted", 0): 0.0757, ("distorted", 1): 0.0744,
+              ("distorted", 2): 0.0745},
+    "template": {("tilt", 0): 0.0217, ("tilt", 1): 0.0225, ("tilt", 2): 0.0227, ("inv", 0): 0.0177,
+                 ("inv", 1): 0.0181, ("inv", 2): 0.0185, ("small", 0): 0.0213, ("tiny", 0): 0.0169,
+                 ("sharp", 0): 0.0339, ("sharp", 1): 0.0410, ("sharp", 2): 0.0194, ("framed", 0): 0.0164,
+                 ("distorted", 0): 0.0549, ("distorted", 1): 0.0602, ("distorted", 2): 0.0640},
+}
+
+
+def _table_scene(name: str):
+    """(image, true corners (N, 4, 2), start corners, board, dark tags)."""
+    if name == "sharp":
+        img, truth, q0 = sharp_scene()
+    elif name == "framed":
+        img, truth, q0 = framed_tag()
+    elif name == "distorted":
+        img, t5 = _distorted_tag(1e-6)
+        truth, q0 = t5[None], t5[None, :4] + np.random.default_rng(1).uniform(-0.7, 0.7, (1, 4, 2))
+    else:
+        img, truth, q0 = scene(name)
+    b = B1 if name in ("framed", "distorted") else B2
+    return img, truth[:, :4], q0, b, name != "inv"
+
+
+@pytest.mark.parametrize("method", ["edges", "template"])
+def test_accuracy_table(method):
+    for (name, start), measured in TABLE[method].items():
+        img, truth, q0, b, dark = _table_scene(name)
+        q = q0 if start == 0 else truth + (1.5, 3.0)[start - 1] * np.sign(q0 - truth)
+        c, _, info = refine_corners(img, q, b.tag_ids, b, method=method, dark_tags=dark)
+        assert info["methods"] == {method: len(q)}, (name, start)
+        assert rms_px(c - truth) < 1.5 * measured, (name, start)
