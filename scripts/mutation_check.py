@@ -75,7 +75,7 @@ MODULE_TESTS: dict[str, list[str]] = {
     "rgbt/detect/edges.py": [_DET + t for t in (
         "refine_edges_direct", "refine_corners_edges_and_template_against_truth", "edge_profiles_layout",
         "edges_and_template_do_not_depend_on_the_intensity_scale", "black_depth_by_hand", "side_samples_by_hand",
-        "fit_lines_against_polyfit", "fit_lines_needs_three_points_and_a_spread", "accuracy_table",
+        "fit_lines_against_polyfit", "fit_lines_needs_three_points_and_a_spread", "accuracy_table[edges]",
         "blur_from_variance_undoes_the_truncation", "blur_from_variance_floor",
         "intersect_sides_by_hand", "refine_edges_in_groups", "refine_edges_mirrored_tags",
         "edges_reject_outlier_profiles", "refine_corners_bright_tags", "refine_corners_small_blurred_tags",
@@ -87,7 +87,7 @@ MODULE_TESTS: dict[str, list[str]] = {
         "finite_differences", "tag_model_grid_and_blur", "tag_model_keeps_grids_within_02_percent",
         "tag_model_sample_bilinear_and_derivatives", "template_windows_by_hand", "template_batches_by_hand",
         "refine_template_empty_unfitted_and_blur_guess", "refine_template_in_batches",
-        "refine_template_follows_lens_distortion", "refine_corners_edges_and_template_against_truth", "accuracy_table",
+        "refine_template_follows_lens_distortion", "refine_corners_edges_and_template_against_truth", "accuracy_table[template]",
         "edges_and_template_do_not_depend_on_the_intensity_scale", "refine_corners_bright_tags",
         "refine_corners_small_blurred_tags", "refine_corners_quiet_zone_between_tags",
         "refine_corners_single_tag_without_spacing", "refine_edges_mirrored_tags",
