@@ -692,33 +692,50 @@ def test_tag_model_sample_bilinear_and_derivatives():
     np.testing.assert_allclose(far, 0.0, atol=1e-6)
 
 
+def _ring_window(q: np.ndarray, n: int, g: float, size: tuple[int, int]) -> list[int]:
+    """The window by hand: the ring g cells outside the tag through OpenCV's projection, floored / ceiled, clipped."""
+    H = cv2.getPerspectiveTransform(np.float32([[0, 0], [n, 0], [n, n], [0, n]]), q.astype(np.float32))
+    ring = np.array([[[-g, -g], [n + g, -g], [n + g, n + g], [-g, n + g]]])
+    r = cv2.perspectiveTransform(ring, H.astype(np.float64))[0]
+    lo, hi = np.floor(r.min(axis=0)), np.ceil(r.max(axis=0))
+    return [int(max(lo[0], 0)), int(max(lo[1], 0)), int(min(hi[0], size[0] - 1)), int(min(hi[1], size[1] - 1))]
+
+
 def test_template_windows_by_hand():
-    q = np.array([[[10, 10], [50, 10], [50, 50], [10, 50]],  # 5 px cells: 0.5 cell = 2.5 px of ring
-                  [[-5, 30], [35, 30], [35, 70], [-5, 70]],  # off the left edge: clipped to 0
-                  [[70, 60], [100, 60], [100, 90], [70, 90]],  # 3.75 px cells, past the bottom right: 99 / 79
+    q = np.array([[[10, 10], [50, 12], [52, 52], [12, 50]],  # TL leftmost and topmost, BR rightmost and lowest
+                  [[14, 12], [54, 9], [50, 50], [9, 53]],  # TR rightmost and topmost, BL leftmost and lowest
+                  [[-5, 30], [35, 28], [36, 70], [-6, 69]],  # off the left edge: clipped to 0
+                  [[70, 60], [100, 61], [101, 90], [69, 91]],  # past the bottom right: clipped to 99 / 79
                   [[100, 100], [200, 200], [200, 100], [100, 200]]], float)  # a bow tie: none
     win = template_windows(q, 8, 0.5, (100, 80))
-    np.testing.assert_array_equal(win, [[7, 7, 53, 53], [0, 27, 38, 73], [68, 58, 99, 79], [-1, -1, -1, -1]])
     assert win.dtype == np.int64
+    for k in range(4):
+        assert win[k].tolist() == _ring_window(q[k], 8, 0.5, (100, 80)), k
+    assert win[2, 0] == 0 and win[3, 2:].tolist() == [99, 79]
+    np.testing.assert_array_equal(win[4], -1)
+    # a perspective tag: the ring's points are not an affine image of the tag's (w != 1)
+    qp = np.array([[[20, 20], [60, 25], [58, 55], [22, 60]]], float)
+    np.testing.assert_array_equal(template_windows(qp, 8, 1.0, (100, 80))[0], _ring_window(qp[0], 8, 1.0, (100, 80)))
     far = np.array([[[200, 10], [240, 10], [240, 50], [200, 50]]], float)  # right of a 100 px wide image
     np.testing.assert_array_equal(template_windows(far, 8, 0.5, (100, 200)), [[-1, -1, -1, -1]])
-    np.testing.assert_array_equal(template_windows(q[3:], 8, 0.5, (100, 80)), [[-1, -1, -1, -1]])
-    # a window over MAX_TAG_WINDOW_PX (160,000 px) is not read: 399 x 399 inclusive is, 401 x 401 not
-    side = 399 - 1 - 2 * 0.5 * 398 / 9  # ring of 0.5 cell of 9 px-ish around 398 px
-    big = np.array([[[0, 0], [398, 0], [398, 398], [0, 398]]], float) + 1.0
-    wb = template_windows(big, 8, 0.0, (1000, 1000))
-    np.testing.assert_array_equal(wb, [[1, 1, 399, 399]])  # 399 x 399 = 159,201 px
-    assert side < 399
-    big2 = np.array([[[0, 0], [400, 0], [400, 400], [0, 400]]], float) + 1.0
-    np.testing.assert_array_equal(template_windows(big2, 8, 0.0, (1000, 1000)), [[-1, -1, -1, -1]])  # 160,801
+    left = np.array([[[-20, 10], [-5, 10], [-5, 30], [-20, 30]]], float)  # left of it (within the sane margin)
+    np.testing.assert_array_equal(template_windows(left, 8, 0.0, (100, 200)), [[-1, -1, -1, -1]])
+    edge = np.array([[[-20, 10], [-0.3, 10], [-0.3, 30], [-20, 30]]], float)  # one pixel column of it: x = 0
+    np.testing.assert_array_equal(template_windows(edge, 8, 0.0, (100, 200)), [[0, 10, 0, 30]])
+    # a window over MAX_TAG_WINDOW_PX (160,000 px) is not read: 399 x 400 and 400 x 400 are, 400 x 401 not
+    for wx, wy, want in ((399, 400, True), (400, 400, True), (400, 401, False)):
+        big = np.array([[[0, 0], [wx - 1, 0], [wx - 1, wy - 1], [0, wy - 1]]], float) + [12.0, 7.0]
+        got = template_windows(big, 8, 0.0, (1000, 1000))[0].tolist()
+        assert got == ([12, 7, 12 + wx - 1, 7 + wy - 1] if want else [-1, -1, -1, -1]), (wx, wy)
 
 
 def test_template_batches_by_hand():
-    win = np.array([[0, 0, 9, 9], [-1, -1, -1, -1], [0, 0, 19, 9], [5, 5, 14, 14], [0, 0, 0, 0], [0, 0, 29, 0]])
-    # areas 100, -, 200, 100, 1, 30
+    win = np.array([[3, 4, 12, 13], [-1, -1, -1, -1], [5, 2, 24, 11], [7, 9, 21, 18], [8, 3, 22, 12], [6, 6, 6, 6]])
+    # areas 100, -, 200, 150, 150, 1: in order, a batch closes before the window that would overflow it
     got = template_batches(win, budget=300)
-    assert [b.tolist() for b in got] == [[0, 2], [3, 4, 5]]
-    assert [b.tolist() for b in template_batches(win, budget=100)] == [[0], [2], [3], [4, 5]]
+    assert [b.tolist() for b in got] == [[0, 2], [3, 4], [5]]  # 300 and 300: exactly the budget, 1
+    assert [b.tolist() for b in template_batches(win, budget=301)] == [[0, 2], [3, 4, 5]]  # 300, 301
+    assert [b.tolist() for b in template_batches(win, budget=100)] == [[0], [2], [3], [4], [5]]
     assert [b.tolist() for b in template_batches(win)] == [[0, 2, 3, 4, 5]]
     assert template_batches(np.full((2, 4), -1)) == []
 
