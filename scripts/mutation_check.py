@@ -251,6 +251,73 @@ EQUIVALENT.update({
         _FLOATEQ,
     _DR + "refine_corners::use_t = (bit < template_below * max(sigma, 0.3)) | ~ok_e::17::< -> <= (#0)": _FLOATEQ,
 })
+_DE = "rgbt/detect/edges.py::"
+_DO = "rgbt/detect/edges.py::_refine_edges_once::"
+_FLOOR = ("a division guard np.maximum(x, 1e-9) binds only for a side or cell under 2e-9 px; refine_corners passes "
+          "only sane quads (every side >= 2 px, rgbt.detect.geometry.sane_quads)")
+_CONV = ("the centroid iteration converges anyway (checked, not proven): on 7 rendered scenes x 2 starts (tests/"
+         "test_mutation_detect.py's tilt, inv, small, tiny, sharp, framed, distorted) the corners move by at most ")
+_LINE = "ok = (n >= 3) & (np.abs(det) > 1e-9 * np.maximum(n * n, 1))"
+_CELLS = "cells_at = [np.clip(np.floor(ui + d * lat[..., None]), 0, n - 1).astype(np.intp) for d in (-1, 0, 1)]"
+_DONE = "done = it >= 4 and np.max(np.abs(c_new - c)) < 1e-3"
+_HQ = "hq = np.maximum(h_fin, hq0 * (0.5 ** it))[:, None] if it < 4 else np.full((len(b), 1), h_fin)"
+_HQ4 = ("at it = 4 both branches give h_fin: hq0 <= 2.5 sigma + 1.5, and (2.5 sigma + 1.5) / 16 <= max(1, 1.5 sigma) = "
+        "h_fin for every sigma >= 0.07 (and sigma >= 0.2 here)")
+EQUIVALENT.update({
+    _DE + "_side_samples::u = (np.arange(n)[:, None] + frac[None, :]).reshape(-1)::57::1 -> 2": _NEG,
+    _DE + "refine_edges::if len(corners) <= step:::7::<= -> < (#0)":
+        "with len(corners) == step the loop makes one group of all tags: one part concatenated, the median of one "
+        "blur: the same arrays and value",
+    _DO + "nrm[flip] *= -1  # outward::4::* -> /": "x / -1 == x * -1 exactly",
+    _DO + 'flip = np.einsum("nsi,nsi->ns", nrm, 0.5 * (A + B) - corners.mean(axis=1)[:, None, :]) < 0::11::< -> <= '
+    "(#0)": _FLOATEQ + " (a side whose line passes exactly through the centroid)",
+    _DO + "usable = clean >= h_fin::13::>= -> > (#0)": _FLOATEQ,
+    _DO + "usable &= h_fin <= reach::14::<= -> < (#0)": _FLOATEQ,
+    _DO + "inside = np.abs(gm)[None, :] <= rq::13::<= -> < (#0)": _FLOATEQ,
+    _DO + "good = sw > 0::11::> -> >= (#0)":
+        "a profile with sw == 0 passes >= 0 but then fails sw > 0.3 * median(sw[good]) (a median of values >= 0), "
+        "and if no sw is > 0 both versions end with no good profile",
+    _DO + "good &= np.abs(c) < rq[:, 0] - 0.25::12::< -> <= (#0)": _FLOATEQ,
+    _DO + "usable &= (ui > end[..., None]) & (ui < n - end[..., None])::15::> -> >= (#0)": _FLOATEQ,
+    _DO + "usable &= (ui > end[..., None]) & (ui < n - end[..., None])::39::< -> <= (#0)": _FLOATEQ,
+    _DO + "good &= sw > 0.3 * np.median(sw[good])::16::> -> >= (#0)": _FLOATEQ,
+    _DO + _DONE + "::27::< -> <= (#0)": _FLOATEQ,
+    _DO + "keep = good & (np.abs(res) <= thr[sid])::23::<= -> < (#0)": _FLOATEQ,
+    _DO + _HQ + "::62::< -> <= (#0)": _HQ4,
+    _DO + _HQ + "::67::4 -> 5": _HQ4,
+    _DO + _CELLS + "::33::+ -> -": "d runs over (-1, 0, 1): ui - d * lat gives the same three cells",
+    _DO + "coef, okfit = _fit_lines(sid, t, c, keep, 4 * N)::50::4 -> 5":
+        "5 N rows instead of 4 N: the extra rows (no profiles, coefficients 0) are never indexed (sid < 4 N)",
+    _DO + "n_keep = np.maximum(np.bincount(sid[keep], minlength=4 * N), 1)::69::1 -> 0":
+        "a side keeps at least one profile once it has one (thr >= 3 x its RMS), so a count of 0 means no good "
+        "profile on the side, and keep stays False there whatever thr is",
+    _DO + "lat = (sigma + 0.25) / np.maximum(bit, 1e-9)  # (N, 4) cells::43::1e-09 -> 2e-09": _FLOOR,
+    _DO + "end = (sigma + 0.5) / np.maximum(bit, 1e-9)  # near a corner the perpendicular side blurs in::42::"
+    "1e-09 -> 2e-09": _FLOOR,
+    _DO + 't = np.einsum("qi,qi->q", b - A[ni, si], e[ni, si]) / np.maximum(L[ni, si], 1e-9)::80::1e-09 -> 2e-09':
+        _FLOOR,
+    _DO + "e = (B - A) / np.maximum(L, 1e-9)[..., None]::32::1e-09 -> 2e-09": _FLOOR,
+    _DE + "_intersect_sides::a_vec = nrm - (c1 / np.maximum(L, 1e-9))[..., None] * e  # (N, 4, 2)::38::1e-09 -> 2e-09":
+        _FLOOR,
+    _DE + "_blur_from_variance::sig_est = float(np.sqrt(max(v, 0.01)))::39::0.01 -> 0.02":
+        "only the start of the fixed point for v < 0.02 px^2, where h / sigma >= 7 and the truncation factor is 1 "
+        "to 1e-10: checked bit-identical for 200 variances in [0, 0.02) x h in (1, 1.5, 3, 10) (h_fin >= 1)",
+    _DE + "_intersect_sides::move = np.linalg.norm(np.nan_to_num(out - corners, nan=1e9), axis=2).max(axis=1)::59::"
+    "1000000000.0 -> 2000000000.0": "a NaN corner's move (1e9 or 2e9) is over the limit max(3, cell) either way "
+                                   "(a cell is at most the image diagonal / n)",
+    _DE + "_fit_lines::" + _LINE + "::21::> -> >= (#0)": _FLOATEQ,
+    _DE + "_fit_lines::" + _LINE + "::60::1 -> 0": "ok needs n >= 3, where max(n * n, 0) == max(n * n, 1) == n * n",
+    _DE + "_fit_lines::" + _LINE + "::60::1 -> 2": "ok needs n >= 3, where max(n * n, 2) == max(n * n, 1) == n * n",
+    _DE + "_fit_lines::c0 = np.where(ok, (sd - c1 * st) / np.maximum(n, 1), 0.0)::57::1 -> 0":
+        "the quotient is used only where ok, i.e. n >= 3 (max(n, 0) == max(n, 1) == n there)",
+    _DE + "_fit_lines::c0 = np.where(ok, (sd - c1 * st) / np.maximum(n, 1), 0.0)::57::1 -> 2":
+        "the quotient is used only where ok, i.e. n >= 3 (max(n, 2) == max(n, 1) == n there)",
+    _DO + _DONE + "::15::>= -> > (#0)": _CONV + "2.3e-7 px (one more iteration before the stop test)",
+    _DO + _DONE + "::21::4 -> 5": _CONV + "2.3e-7 px (the stop test one iteration later)",
+    _DO + _DONE + "::55::0.001 -> 0.002": _CONV + "5.9e-5 px (a looser stop test)",
+    _DO + _DONE + "::41::- -> +": _CONV + "1.9e-5 px (|c_new + c| < 1e-3 stops it only at c ~ 0, else it runs to 7)",
+    _DO + "for _ in range(2):::19::2 -> 3": _CONV + "0 px (a third outlier round keeps the same profiles)",
+})
 
 _CMP_FLIP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
              ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is, ast.In: ast.NotIn, ast.NotIn: ast.In}

@@ -877,7 +877,7 @@ def test_template_jacobian_against_finite_differences():
 # axes, signs as in 0); the bound is 1.5x
 TABLE = {
     "edges": {("tilt", 0): 0.0202, ("tilt", 1): 0.0201, ("tilt", 2): 0.0204, ("inv", 0): 0.0240, ("inv", 1): 0.0233,
-              ("inv", 2): 0.0233, ("tiny", 0): 0.0245, ("sharp", 0): 0.0210, ("sharp", 1): 0.0210,
+              ("inv", 2): 0.0233, ("tiny", 0): 0.0245, ("tiny", 1): 0.3405, ("sharp", 0): 0.0210, ("sharp", 1): 0.0210,
               ("sharp", 2): 0.0208, ("framed", 0): 0.0260, ("distorted", 0): 0.0757, ("distorted", 1): 0.0744,
               ("distorted", 2): 0.0745},
     "template": {("tilt", 0): 0.0217, ("tilt", 1): 0.0225, ("tilt", 2): 0.0227, ("inv", 0): 0.0177,
