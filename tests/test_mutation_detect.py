@@ -26,6 +26,7 @@ from rgbt.utils import bilinear
 
 B2 = Board(rows=1, cols=2, tag_size_m=0.08, tag_spacing_m=0.024)  # two tags (ids 0, 1), 8 cells across
 B1 = Board(rows=1, cols=1, tag_size_m=0.08, tag_spacing_m=0.0)
+B3 = Board(rows=1, cols=3, tag_size_m=0.08, tag_spacing_m=0.024)
 CELLS01 = np.stack([tag_cells("tag36h11", 1, i) for i in (0, 1)])  # the two tags' cells (8 x 8)
 CRIT = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 0.001)
 
@@ -859,9 +860,17 @@ def _fit_state():
 JAC_TOL = [0.07] * 8 + [0.023] * 4 + [1e-4] * 4 + [0.31] + [1e-4] * 5
 
 
-def test_template_jacobian_against_finite_differences():
+@pytest.mark.parametrize("bowed", [True, False])
+def test_template_jacobian_against_finite_differences(bowed):
     fit, H, bow, phot = _fit_state()
+    if not bowed:  # the start of every fit: no bow (the bow columns then come from the first f(p_u), f(p_v))
+        bow[:] = 0.0
     I, J = fit.evaluate(H, bow, phot, True)
+    # a homography is defined up to scale: 3 H gives the same model and the same Jacobian
+    I3, J3 = fit.evaluate(3.0 * H, bow, phot, True)
+    assert np.abs(I3 - I).max() < 0.01  # grey levels 0..255; measured 0.0038 (float32 pixel coordinates)
+    for p in range(fit.NP):
+        assert np.linalg.norm(J3[p] - J[p]) <= 1e-3 * np.linalg.norm(J[p]), p
     np.testing.assert_array_equal(fit.evaluate(H, bow, phot, False)[0], I)
     for p in range(fit.NP):
         h = 1e-3 if p < 12 else (0.02 if p == 16 else 1.0)
@@ -879,11 +888,11 @@ TABLE = {
     "edges": {("tilt", 0): 0.0202, ("tilt", 1): 0.0201, ("tilt", 2): 0.0204, ("inv", 0): 0.0240, ("inv", 1): 0.0233,
               ("inv", 2): 0.0233, ("tiny", 0): 0.0245, ("tiny", 1): 0.3405, ("sharp", 0): 0.0210, ("sharp", 1): 0.0210,
               ("sharp", 2): 0.0208, ("framed", 0): 0.0260, ("distorted", 0): 0.0757, ("distorted", 1): 0.0744,
-              ("distorted", 2): 0.0745},
+              ("distorted", 2): 0.0745, ("ramp3", 0): 0.0193},
     "template": {("tilt", 0): 0.0217, ("tilt", 1): 0.0225, ("tilt", 2): 0.0227, ("inv", 0): 0.0177,
                  ("inv", 1): 0.0181, ("inv", 2): 0.0185, ("small", 0): 0.0213, ("tiny", 0): 0.0169,
                  ("sharp", 0): 0.0339, ("sharp", 1): 0.0410, ("sharp", 2): 0.0194, ("framed", 0): 0.0164,
-                 ("distorted", 0): 0.0549, ("distorted", 1): 0.0602, ("distorted", 2): 0.0640},
+                 ("distorted", 0): 0.0549, ("distorted", 1): 0.0602, ("distorted", 2): 0.0640, ("ramp3", 0): 0.0222},
 }
 
 
@@ -893,13 +902,24 @@ def _table_scene(name: str):
         img, truth, q0 = sharp_scene()
     elif name == "framed":
         img, truth, q0 = framed_tag()
+    elif name == "ramp3":
+        img, truth, q0 = ramp_scene()
     elif name == "distorted":
         img, t5 = _distorted_tag(1e-6)
         truth, q0 = t5[None], t5[None, :4] + np.random.default_rng(1).uniform(-0.7, 0.7, (1, 4, 2))
     else:
         img, truth, q0 = scene(name)
-    b = B1 if name in ("framed", "distorted") else B2
+    b = B1 if name in ("framed", "distorted") else B3 if name == "ramp3" else B2
     return img, truth[:, :4], q0, b, name != "inv"
+
+
+@functools.cache
+def ramp_scene() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Three tags on an unevenly lit plate (a ramp in x, a sine in y: grey 10..170 plus up to 0.45 x 160)."""
+    H = board_homography(B3, (300, 140), 1000, 1.0, rx=15, ry=-20, rz=6)
+    img, truth = render_board_image(B3, H, (300, 140), blur=1.0, noise=0.7, ramp=0.3, lo=10.0, hi=170.0)
+    q0 = truth[:, :4] + np.random.default_rng(3).uniform(-1, 1, truth[:, :4].shape)
+    return img, truth, q0
 
 
 @pytest.mark.parametrize("method", ["edges", "template"])
