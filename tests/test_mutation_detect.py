@@ -888,11 +888,11 @@ TABLE = {
     "edges": {("tilt", 0): 0.0202, ("tilt", 1): 0.0201, ("tilt", 2): 0.0204, ("inv", 0): 0.0240, ("inv", 1): 0.0233,
               ("inv", 2): 0.0233, ("tiny", 0): 0.0245, ("tiny", 1): 0.3405, ("sharp", 0): 0.0210, ("sharp", 1): 0.0210,
               ("sharp", 2): 0.0208, ("framed", 0): 0.0260, ("distorted", 0): 0.0757, ("distorted", 1): 0.0744,
-              ("distorted", 2): 0.0745, ("ramp3", 0): 0.0193},
+              ("distorted", 2): 0.0745, ("ramp3", 0): 0.0220},
     "template": {("tilt", 0): 0.0217, ("tilt", 1): 0.0225, ("tilt", 2): 0.0227, ("inv", 0): 0.0177,
                  ("inv", 1): 0.0181, ("inv", 2): 0.0185, ("small", 0): 0.0213, ("tiny", 0): 0.0169,
                  ("sharp", 0): 0.0339, ("sharp", 1): 0.0410, ("sharp", 2): 0.0194, ("framed", 0): 0.0164,
-                 ("distorted", 0): 0.0549, ("distorted", 1): 0.0602, ("distorted", 2): 0.0640, ("ramp3", 0): 0.0222},
+                 ("distorted", 0): 0.0549, ("distorted", 1): 0.0602, ("distorted", 2): 0.0640, ("ramp3", 0): 0.0191},
 }
 
 
@@ -915,11 +915,14 @@ def _table_scene(name: str):
 
 @functools.cache
 def ramp_scene() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Three tags on an unevenly lit plate (a ramp in x, a sine in y: grey 10..170 plus up to 0.45 x 160)."""
+    """Three tags on an unevenly lit plate: grey 45..200 plus a quadratic field in x and y (-35..40 levels)."""
     H = board_homography(B3, (300, 140), 1000, 1.0, rx=15, ry=-20, rz=6)
-    img, truth = render_board_image(B3, H, (300, 140), blur=1.0, noise=0.7, ramp=0.3, lo=10.0, hi=170.0)
+    img, truth = render_board_image(B3, H, (300, 140), blur=1.0, lo=45.0, hi=200.0, dtype=np.float64)
+    yy, xx = np.mgrid[0:140, 0:300]
+    X, Y = (xx - 150) / 150, (yy - 70) / 70
+    img = img + 25 * X * X + 20 * X * Y - 25 * Y * Y + 15 * X + np.random.default_rng(5).normal(0, 0.7, img.shape)
     q0 = truth[:, :4] + np.random.default_rng(3).uniform(-1, 1, truth[:, :4].shape)
-    return img, truth, q0
+    return np.clip(np.round(img), 0, 255).astype(np.uint8), truth, q0
 
 
 @pytest.mark.parametrize("method", ["edges", "template"])
@@ -930,3 +933,51 @@ def test_accuracy_table(method):
         c, _, info = refine_corners(img, q, b.tag_ids, b, method=method, dark_tags=dark)
         assert info["methods"] == {method: len(q)}, (name, start)
         assert rms_px(c - truth) < 1.5 * measured, (name, start)
+
+
+def test_template_acceptance_rules():
+    """A fit is kept only with finite corners that moved at most max(3 px, a cell), the contrast's sign of the
+    start, enough pixels and side bows under a tenth of the tag; refused tags keep their input corners."""
+    img, truth, q0 = scene("tilt")
+    win = template_windows(q0, 8, 1.0, (img.shape[1], img.shape[0]))
+    bit = np.linalg.norm(np.roll(q0, -1, axis=1) - q0, axis=2).min(axis=1) / 8  # 10.42, 11.03 px a cell
+
+    def fresh(q=q0, w=win):
+        return _TemplateFit(img, q, CELLS01[:len(q)], 2.4, 1.0, w)
+
+    c, ctr, ok, blur = fresh().result()  # the start, unsolved: kept (it moves nothing)
+    assert ok.all() and np.abs(c - q0).max() < 1e-4
+    np.testing.assert_array_equal(blur, 1.0)
+    fit = fresh()
+    for k, f in ((0, 1.01), (1, 0.99)):  # moved by 1.01 and 0.99 cells
+        fit.H[k] = np.array([[1, 0, f * bit[k]], [0, 1, 0], [0, 0, 1]]) @ fit.H[k]
+    c, ctr, ok, _ = fit.result()
+    assert ok.tolist() == [False, True]
+    np.testing.assert_array_equal(c[0], q0[0])
+    np.testing.assert_allclose(ctr[0], diag_centre(q0[:1])[0], atol=1e-9)
+    np.testing.assert_allclose(c[1], q0[1] + [0.99 * bit[1], 0], atol=1e-4)
+    fit = fresh()
+    fit.bow[0, 2], fit.bow[1] = 0.101 * bit[0] * 8, [0.2, -0.099 * bit[1] * 8, 0.3, 0.4]
+    c, ctr, ok, _ = fit.result()
+    assert ok.tolist() == [False, True]
+    centre = cv2.perspectiveTransform(np.array([[[4.0, 4.0]]]), fit.H[1])[0, 0]
+    np.testing.assert_allclose(ctr[1], centre + [0.2 + 0.3, -0.099 * bit[1] * 8 + 0.4], atol=1e-9)  # both bows
+    fit = fresh()
+    fit.phot[0, 3], fit.phot[1, 3] = 0.0, 1e-3  # no contrast left, and a faint one of the start's sign
+    assert fit.result()[2].tolist() == [False, True]
+    fit.phot[1, 3] = -1e-3
+    assert fit.result()[2].tolist() == [False, False]
+    fit = fresh()
+    fit.H[1] = np.nan
+    assert fit.result()[2].tolist() == [True, False]
+    # 2.5 px cells: the move limit is 3 px
+    small = q0.mean(axis=1, keepdims=True) + 0.24 * (q0 - q0.mean(axis=1, keepdims=True))
+    ws = template_windows(small, 8, 1.0, (img.shape[1], img.shape[0]))
+    fit = fresh(small, ws)
+    assert not fit.few.any() and (np.linalg.norm(np.roll(small, -1, axis=1) - small, axis=2).min(axis=1) / 8 < 3).all()
+    for k, d in ((0, 3.05), (1, 2.95)):
+        fit.H[k] = np.array([[1, 0, d], [0, 1, 0], [0, 0, 1]]) @ fit.H[k]
+    assert fit.result()[2].tolist() == [False, True]
+    fit = fresh(small, ws)
+    fit.few[:] = [True, False]  # fewer than 30 pixels to fit
+    assert fit.result()[2].tolist() == [False, True]
