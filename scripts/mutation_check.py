@@ -84,7 +84,8 @@ MODULE_TESTS: dict[str, list[str]] = {
         "refine_corners_single_tag_without_spacing")],
     "rgbt/detect/template.py": [_DET + t for t in (
         "refine_template_iterations", "template_acceptance_rules", "template_jacobian_against_finite_differences",
-        "project_against_opencv_and_finite_differences", "tag_model_grid_and_blur", "tag_model_keeps_grids_within_02_percent",
+        "project_against_opencv_and_finite_differences", "tag_model_grid_and_blur",
+        "tag_model_keeps_grids_within_02_percent",
         "tag_model_sample_bilinear_and_derivatives", "template_windows_by_hand", "template_batches_by_hand",
         "refine_template_empty_unfitted_and_blur_guess", "refine_template_in_batches",
         "refine_template_follows_lens_distortion", "refine_corners_edges_and_template_against_truth",
