@@ -634,10 +634,10 @@ def test_tag_model_grid_and_blur():
     for k, (sx, sy) in enumerate(((2.0, 1.2), (1.0, 14.0))):  # su * R, sv * R, clipped to half the grid (14)
         ref = cv2.GaussianBlur(model.base[k], (0, 0), sigmaX=sx, sigmaY=sy, borderType=cv2.BORDER_CONSTANT)
         np.testing.assert_array_equal(grids[k], ref)
-    g2 = model.render(np.array([0.01, np.nan]), np.array([np.inf, 0.2]))  # 0.3 grid samples at least; nan: wide
+    g2 = model.render(np.array([0.01, np.nan]), np.array([np.inf, 0.05]))  # 0.3 grid samples at least; nan: wide
     np.testing.assert_array_equal(g2[0], cv2.GaussianBlur(model.base[0], (0, 0), sigmaX=0.3, sigmaY=14.0,
                                                           borderType=cv2.BORDER_CONSTANT))
-    np.testing.assert_array_equal(g2[1], cv2.GaussianBlur(model.base[1], (0, 0), sigmaX=14.0, sigmaY=0.8,
+    np.testing.assert_array_equal(g2[1], cv2.GaussianBlur(model.base[1], (0, 0), sigmaX=14.0, sigmaY=0.3,
                                                           borderType=cv2.BORDER_CONSTANT))
 
 
@@ -688,6 +688,18 @@ def test_tag_model_sample_bilinear_and_derivatives():
     fd_s = (model.sample(hi_, tag_of, pu, pv)[0] - model.sample(lo_, tag_of, pu, pv)[0]) / (2 * e)
     err = np.abs(dBs - fd_s)  # of values up to 0.56
     assert err.max() < 0.16 and np.sqrt((err ** 2).mean()) < 0.039  # measured 0.109, 0.0257
+    # outside the grid the lookup is clipped to grid samples 1 .. G - 2.01 (a blur wide enough to reach the margin)
+    wide = model.render(np.array([3.0, 3.0]), np.array([3.0, 3.0]))
+    G = wide.shape[1]
+    far = model.sample(wide, np.array([0, 1]), np.array([-2.4, 7.5]), np.array([1.25, 1.25]))[0]
+    gy = (1.25 + 2) * 6 - 0.5
+    i, wy = int(gy), gy - int(gy)
+    w64 = wide.astype(np.float64)
+    at = [(1 - wy) * w64[0, i, 1] + wy * w64[0, i + 1, 1],
+          (1 - wy) * (0.01 * w64[1, i, G - 3] + 0.99 * w64[1, i, G - 2])
+          + wy * (0.01 * w64[1, i + 1, G - 3] + 0.99 * w64[1, i + 1, G - 2])]
+    assert min(at) > 1e-3  # the margin is not flat here, so the clip position shows
+    np.testing.assert_allclose(far, at, rtol=1e-5)
     # outside the grid the lookup is clipped to its edge (the white margin: 0)
     far = model.sample(grids, np.array([0, 1]), np.array([-50.0, np.nan]), np.array([1.0, 80.0]))[0]
     np.testing.assert_allclose(far, 0.0, atol=1e-6)
