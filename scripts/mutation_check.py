@@ -320,6 +320,126 @@ EQUIVALENT.update({
     _DO + "for _ in range(2):::19::2 -> 3": _CONV + "0 px (a third outlier round keeps the same profiles)",
 })
 
+_DT = "rgbt/detect/template.py::"
+_SCALE = ("sc only scales the photometric tilt and curvature columns of J per tag; Levenberg-Marquardt with the diagonal "
+          "scaling D = diag(JtJ) takes the same steps under column scaling (up to rounding and the 1e-12 on D), and sc "
+          "changes only for a TL-BR diagonal under 2 px")
+_WSUM = ("the summed model weights (1 - B) and B of a fitted tag (>= 30 pixels, on both sides of its black border) are "
+         "far above 2e-9")
+_UNREACH_T0 = ("unreachable: _select_pixels returns False only for a batch without tags, and template_batches never "
+               "makes an empty batch")
+_RGRID = ("the grid resolution R = clip(ceil(2.5 / sig_cells), 4, 20) is 20 for every sig_cells under 0.125, so floors "
+          "of 0.05 or 0.1 (and a g_min of exactly 0, which gives 0.05 either way) give the same R")
+_FEW = ("only a tag with fewer than 2 pixels gets another centre, and such a tag is 'few' (< 30 pixels): never "
+        "stepped, never ok, and its pixels enter only its own cost")
+EQUIVALENT.update({
+    _DT + '_TagModel.__init__::self._su = self._sv = np.zeros(0)::39::0 -> 1':
+        "never read: render compares with _su / _sv only once a grid exists, and the first render sets them",
+    _DT + '_TagModel.render::redo = (np.abs(su / self._su - 1) > 2e-3) | (np.abs(sv / self._sv - 1) > 2e-3)::20::> ->'
+    ' >= (#0)':
+        _FLOATEQ,
+    _DT + '_TagModel.render::redo = (np.abs(su / self._su - 1) > 2e-3) | (np.abs(sv / self._sv - 1) > 2e-3)::57::> ->'
+    ' >= (#0)':
+        _FLOATEQ,
+    _DT + '_TagModel.sample::flat = grids.reshape(-1)::30::1 -> 2':
+        _NEG,
+    _DT + 'refine_template::for o, r in zip(out, res, strict=True):::41::True -> False':
+        _STRICT,
+    _DT + 'template_windows::ok = np.isfinite(r).all(axis=(1, 2)) & (np.abs(r) < 1e7).all(axis=(1, 2))::44::< -> <= ('
+    '#0)':
+        _FLOATEQ,
+    _DT + 'template_windows::r = np.where(np.isfinite(r), r, 0.0)::36::0.0 -> 1.0':
+        "non-finite ring points: ok is already False for that tag, whose lo / hi are never used",
+    _DT + 'template_windows::hi = np.clip(np.ceil(r.max(axis=1)), -1, [w_img - 1, h_img - 1])::42::1 -> 2':
+        "a hi below 0 fails hi >= lo (lo >= 0) whether it is clipped at -1 or -2",
+    _DT + 'template_windows::area = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0) * np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)::'
+    '47::0 -> 1':
+        "a count clipped at 0 or 1 differs only where hi < lo, and such a window is refused by hi >= lo anyway",
+    _DT + 'template_windows::area = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0) * np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)::'
+    '88::0 -> 1':
+        "a count clipped at 0 or 1 differs only where hi < lo, and such a window is refused by hi >= lo anyway",
+    _DT + '_TemplateFit.__init__::self.bit = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2).min(axis='
+    '1) / n::51::drop unary -':
+        _ROLL,
+    _DT + '_TemplateFit._select_pixels::return False::12::return None':
+        _UNREACH_T0,
+    _DT + '_TemplateFit._select_pixels::return False::19::False -> True':
+        _UNREACH_T0,
+    _DT + '_TemplateFit._select_pixels::out_u, out_v = (pu < 0) | (pu > n), (pv < 0) | (pv > n)::24::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::out_u, out_v = (pu < 0) | (pu > n), (pv < 0) | (pv > n)::35::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::out_u, out_v = (pu < 0) | (pu > n), (pv < 0) | (pv > n)::45::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::out_u, out_v = (pu < 0) | (pu > n), (pv < 0) | (pv > n)::56::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::sel = (pu > -g_out) & (pu < n + g_out) & (pv > -g_out) & (pv < n + g_out) & ~'
+    '(out_u & out_v)::15::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::sel = (pu > -g_out) & (pu < n + g_out) & (pv > -g_out) & (pv < n + g_out) & ~'
+    '(out_u & out_v)::31::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::sel = (pu > -g_out) & (pu < n + g_out) & (pv > -g_out) & (pv < n + g_out) & ~'
+    '(out_u & out_v)::50::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::sel = (pu > -g_out) & (pu < n + g_out) & (pv > -g_out) & (pv < n + g_out) & ~'
+    '(out_u & out_v)::66::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::cnt0 = np.maximum(np.bincount(tag_of, minlength=T), 1)::60::1 -> 0':
+        "every tag of a batch has a window of at least one pixel, so its count is >= 1 = max(count, 0)",
+    _DT + '_TemplateFit._select_pixels::sig_cells = max(0.05, sigma * g_min) if math.isfinite(g_min) and g_min > 0 el'
+    'se 0.05::24::0.05 -> 0.1':
+        _RGRID,
+    _DT + '_TemplateFit._select_pixels::sig_cells = max(0.05, sigma * g_min) if math.isfinite(g_min) and g_min > 0 el'
+    'se 0.05::73::> -> >= (#0)':
+        _RGRID,
+    _DT + '_TemplateFit._select_pixels::sig_cells = max(0.05, sigma * g_min) if math.isfinite(g_min) and g_min > 0 el'
+    'se 0.05::88::0.05 -> 0.1':
+        _RGRID,
+    _DT + '_TemplateFit._select_pixels::sel &= (B_sel > 0.002) & (B_sel < 0.998)::16::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::sel &= (B_sel > 0.002) & (B_sel < 0.998)::34::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._start::xc = np.bincount(tag_of, x, T) / np.maximum(counts, 1)::60::1 -> 0':
+        _FEW,
+    _DT + '_TemplateFit._start::xc = np.bincount(tag_of, x, T) / np.maximum(counts, 1)::60::1 -> 2':
+        _FEW,
+    _DT + '_TemplateFit._start::yc = np.bincount(tag_of, y, T) / np.maximum(counts, 1)::60::1 -> 0':
+        _FEW,
+    _DT + '_TemplateFit._start::yc = np.bincount(tag_of, y, T) / np.maximum(counts, 1)::60::1 -> 2':
+        _FEW,
+    _DT + '_TemplateFit._start::sc = np.maximum(np.linalg.norm(corners[:, 0] - corners[:, 2], axis=1), 1.0)::79::1.0 '
+    '-> 2.0':
+        _SCALE,
+    _DT + '_TemplateFit._start::a0 = np.bincount(tag_of, (1 - B0) * obs, T) / np.maximum(wa, 1e-9)::69::1e-09 -> 2e-09':
+        _WSUM,
+    _DT + '_TemplateFit._start::d0 = np.bincount(tag_of, B0 * obs, T) / np.maximum(wb, 1e-9)::63::1e-09 -> 2e-09':
+        _WSUM,
+    _DT + '_TemplateFit.solve::JtJ = np.stack([J[:, a:b] @ J[:, a:b].T for a, b in zip(starts, ends, strict=True)]).a'
+    'stype(np.float64)::89::True -> False':
+        _STRICT,
+    _DT + '_TemplateFit.solve::Jtr = np.stack([J[:, a:b] @ r[a:b] for a, b in zip(starts, ends, strict=True)]).astype'
+    '(np.float64)::84::True -> False':
+        _STRICT,
+    _DT + '_TemplateFit.solve::step[few] = 0.0::24::0.0 -> 1.0':
+        "a few-pixel tag is done from the start, so its step is never accepted (better needs ~done)",
+    _DT + '_TemplateFit.solve::I_new, _ = self.evaluate(Hn, bn, pn, False)::49::False -> True':
+        "the same intensities; the Jacobian computed along is dropped",
+    _DT + '_TemplateFit.solve::better = (cost_new < cost) & (jump <= np.maximum(1.0, 0.4 * bit)) & ~done::22::< -> <='
+    ' (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit.solve::better = (cost_new < cost) & (jump <= np.maximum(1.0, 0.4 * bit)) & ~done::42::<= -> <'
+    ' (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::31::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::59::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_refine_template_batch::return corners.copy(), quad_centres(corners), np.zeros(T, bool), np.full(T, sigma)'
+    '::8::return None':
+        _UNREACH_T0,
+})
+
 _CMP_FLIP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
              ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is, ast.In: ast.NotIn, ast.NotIn: ast.In}
 _BIN_FLIP = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult, ast.FloorDiv: ast.Div,
