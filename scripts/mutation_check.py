@@ -322,8 +322,8 @@ EQUIVALENT.update({
 
 _DT = "rgbt/detect/template.py::"
 _SCALE = ("sc only scales the photometric tilt and curvature columns of J per tag; Levenberg-Marquardt with the "
-          "diagonal scaling D = diag(JtJ) takes the same steps under column scaling (up to rounding and the 1e-12 on D), and sc "
-          "changes only for a TL-BR diagonal under 2 px")
+          "diagonal scaling D = diag(JtJ) takes the same steps under column scaling (up to rounding and the 1e-12 "
+          "on D), and sc changes only for a TL-BR diagonal under 2 px")
 _WSUM = ("the summed model weights (1 - B) and B of a fitted tag (>= 30 pixels, on both sides of its black border) are "
          "far above 2e-9")
 _UNREACH_T0 = ("unreachable: _select_pixels returns False only for a batch without tags, and template_batches never "
