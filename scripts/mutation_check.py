@@ -324,6 +324,8 @@ _DT = "rgbt/detect/template.py::"
 _SCALE = ("sc only scales the photometric tilt and curvature columns of J per tag; Levenberg-Marquardt with the "
           "diagonal scaling D = diag(JtJ) takes the same steps under column scaling (up to rounding and the 1e-12 "
           "on D), and sc changes only for a TL-BR diagonal under 2 px")
+_SIGNQ = ("a / b and a * b have the same sign for b != 0; they differ only when a0 == d0 to the last bit (no contrast "
+          "at the start)")
 _WSUM = ("the summed model weights (1 - B) and B of a fitted tag (>= 30 pixels, on both sides of its black border) are "
          "far above 2e-9")
 _UNREACH_T0 = ("unreachable: _select_pixels returns False only for a batch without tags, and template_batches never "
@@ -438,6 +440,12 @@ EQUIVALENT.update({
     _DT + '_refine_template_batch::return corners.copy(), quad_centres(corners), np.zeros(T, bool), np.full(T, sigma)'
     '::8::return None':
         _UNREACH_T0,
+    _DT + "_TemplateFit.result::& (phot[:, 3] * (self.a0 - self.d0) > 0) & ~self.few & (np.abs(bow).max(axis=1) < 0.1 "
+    "* bit * n))::70::< -> <= (#0)": _FLOATEQ,
+    _DT + "_TemplateFit.result::& (phot[:, 3] * (self.a0 - self.d0) > 0) & ~self.few & (np.abs(bow).max(axis=1) < 0.1 "
+    "* bit * n))::17::* -> /": _SIGNQ,
+    _DT + "_TemplateFit.result::ok = (np.isfinite(pts).all(axis=(1, 2)) & (move <= np.maximum(3.0, bit))::51::<= -> < "
+    "(#0)": _FLOATEQ,
 })
 
 _CMP_FLIP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,

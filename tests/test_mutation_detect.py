@@ -656,6 +656,8 @@ def test_tag_model_keeps_grids_within_02_percent():
     # small steps add up: a grid is re-rendered once its own blur is 0.2 % off, however it got there
     g3 = model.render(s * [1.003, 1.01], s * [1.0, 0.99])
     np.testing.assert_array_equal(g3[0], _TagModel(CELLS3, 4).render(s * [1.003, 1.01], s)[0])
+    g4 = model.render(s * [1.003, 1.01], s * [1.003, 0.99])  # the same along v
+    np.testing.assert_array_equal(g4[0], _TagModel(CELLS3, 4).render(s * [1.003, 1.01], s * 1.003)[0])
 
 
 def test_tag_model_sample_bilinear_and_derivatives():
@@ -691,13 +693,14 @@ def test_tag_model_sample_bilinear_and_derivatives():
     # outside the grid the lookup is clipped to grid samples 1 .. G - 2.01 (a blur wide enough to reach the margin)
     wide = model.render(np.array([3.0, 3.0]), np.array([3.0, 3.0]))
     G = wide.shape[1]
-    far = model.sample(wide, np.array([0, 1]), np.array([-2.4, 7.5]), np.array([1.25, 1.25]))[0]
+    far = model.sample(wide, np.array([0, 1, 0]), np.array([-2.4, 7.5, 1.25]), np.array([1.25, 1.25, -2.4]))[0]
     gy = (1.25 + 2) * 6 - 0.5
     i, wy = int(gy), gy - int(gy)
     w64 = wide.astype(np.float64)
     at = [(1 - wy) * w64[0, i, 1] + wy * w64[0, i + 1, 1],
           (1 - wy) * (0.01 * w64[1, i, G - 3] + 0.99 * w64[1, i, G - 2])
-          + wy * (0.01 * w64[1, i + 1, G - 3] + 0.99 * w64[1, i + 1, G - 2])]
+          + wy * (0.01 * w64[1, i + 1, G - 3] + 0.99 * w64[1, i + 1, G - 2]),
+          (1 - wy) * w64[0, 1, i] + wy * w64[0, 1, i + 1]]
     assert min(at) > 1e-3  # the margin is not flat here, so the clip position shows
     np.testing.assert_allclose(far, at, rtol=1e-5)
     # outside the grid the lookup is clipped to its edge (the white margin: 0)
