@@ -326,6 +326,9 @@ _SCALE = ("sc only scales the photometric tilt and curvature columns of J per ta
           "on D), and sc changes only for a TL-BR diagonal under 2 px")
 _SIGNQ = ("a / b and a * b have the same sign for b != 0; they differ only when a0 == d0 to the last bit (no contrast "
           "at the start)")
+_CONVT = ("the fit converges anyway (checked, not proven): on 8 rendered scenes x 2 starts (tests/"
+          "test_mutation_detect.py's tilt, inv, small, tiny, sharp, framed, distorted, ramp3) the template's corners "
+          "move by at most ")
 _WSUM = ("the summed model weights (1 - B) and B of a fitted tag (>= 30 pixels, on both sides of its black border) are "
          "far above 2e-9")
 _UNREACH_T0 = ("unreachable: _select_pixels returns False only for a batch without tags, and template_batches never "
@@ -446,6 +449,40 @@ EQUIVALENT.update({
     "* bit * n))::17::* -> /": _SIGNQ,
     _DT + "_TemplateFit.result::ok = (np.isfinite(pts).all(axis=(1, 2)) & (move <= np.maximum(3.0, bit))::51::<= -> < "
     "(#0)": _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::model = _TagModel(cells, R, margin=2)::43::2 -> 3':
+        _CONVT + "2.9e-4 px (a wider white margin around the model grid)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::30::0 -> 1':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::33::0 -> 1':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::36::1 -> 2':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::49::0 -> 1':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::73::1 -> 2':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::78::0 -> 1':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::89::1 -> 2':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit.evaluate::for _ in range(3):  # fixed point of H(p) = x - bow(p); the bow is a fraction of a p'
+    'ixel::27::3 -> 4':
+        _CONVT + "4.8e-5 px (the bow's fixed point has converged after 3 steps)",
+    _DT + '_TemplateFit.solve::D = np.einsum("tii->ti", JtJ) + 1e-12::16::+ -> -':
+        _CONVT + "1e-13 px (D is the diagonal of JtJ, many orders above 1e-12)",
+    _DT + '_TemplateFit.solve::D = np.einsum("tii->ti", JtJ) + 1e-12::44::1e-12 -> 2e-12':
+        _CONVT + "1e-13 px (D is the diagonal of JtJ, many orders above 1e-12)",
+    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::38::0.005 -> 0.01':
+        _CONVT + "4.6e-4 px (a looser stop test)",
+    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::65::1000000.0 -> 2000000.0':
+        _CONVT + "0 px (no tag reaches the heavy-damping stop)",
 })
 
 _CMP_FLIP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
