@@ -788,6 +788,9 @@ def test_refine_template_iterations():
     c, ctr, ok, blur = refine_template(img, q0, CELLS01, 2.4, 1.0)
     assert rms_px(c - truth[:, :4]) < 0.033  # measured 0.0217
     assert np.abs(blur - 1.041).max() < 0.03  # measured 1.025, 1.021
+    for guess, measured in ((1.6, 0.0214), (0.6, 0.0223)):  # other blur guesses: the same accuracy
+        c, ctr, ok, blur = refine_template(img, q0, CELLS01, 2.4, guess)
+        assert ok.all() and rms_px(c - truth[:, :4]) < 1.5 * measured, guess
     # 3.5 px off along x: the trust region walks it back in steps of at most 0.4 cell
     c, ctr, ok, blur = refine_template(img, truth[:, :4] + [3.5, 0.0], CELLS01, 2.4, 1.0)
     assert ok.all() and np.abs(c - truth[:, :4]).max() < 0.042  # measured 0.0277
