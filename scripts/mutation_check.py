@@ -46,6 +46,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 
 # module -> the fast tests that exercise it (pytest node ids relative to the repository root)
+_DET = "tests/test_mutation_detect.py::test_"  # detection refinement: each module its own subset, in kill order
 MODULE_TESTS: dict[str, list[str]] = {
     "rgbt/pixels.py": ["tests/test_mutation_pixels.py", "tests/test_properties_pixels.py"],
     "rgbt/rig/paper.py": ["tests/test_mutation_paper.py", "tests/test_rig_paper.py"],
@@ -66,9 +67,39 @@ MODULE_TESTS: dict[str, list[str]] = {
     # the intrinsics solver
     "rgbt/intrinsics/fit.py": ["tests/test_mutation_intrinsics.py"],
     # detection refinement
-    "rgbt/detect/refine.py": ["tests/test_detect_refine.py"],
-    "rgbt/detect/edges.py": ["tests/test_detect_refine.py"],
-    "rgbt/detect/template.py": ["tests/test_detect_refine.py"],
+    "rgbt/detect/refine.py": [_DET + t for t in (
+        "refine_corners_edges_and_template_against_truth", "subpix_is_opencv_with_a_window_of_04_cell",
+        "subpix_window_is_clipped_to_2_15", "subpix_refines_corners_on_the_border_and_skips_quads_outside",
+        "refine_corners_none_empty_and_unknown", "refine_corners_subpix", "refine_corners_bright_tags",
+        "refine_corners_small_blurred_tags", "refine_corners_degenerate_quads_among_good_ones",
+        "subpix_stops_after_50_iterations", "refine_corners_flat_patch_is_left_unrefined_by_the_edges",
+        "refine_corners_second_edge_pass_only_for_tags_that_moved", "refine_corners_auto_threshold_in_blur_sigmas",
+        "refine_corners_auto_blur_floor", "refine_corners_blur_guess_is_clipped",
+        "refine_corners_tag_too_large_for_the_template", "refine_corners_quiet_zone_between_tags",
+        "refine_corners_single_tag_without_spacing")],
+    "rgbt/detect/edges.py": [_DET + t for t in (
+        "refine_edges_direct", "refine_corners_edges_and_template_against_truth", "edge_profiles_layout",
+        "edges_and_template_do_not_depend_on_the_intensity_scale", "black_depth_by_hand", "side_samples_by_hand",
+        "fit_lines_against_polyfit", "fit_lines_needs_three_points_and_a_spread", "accuracy_table[edges]",
+        "blur_from_variance_undoes_the_truncation", "blur_from_variance_floor",
+        "intersect_sides_by_hand", "refine_edges_in_groups", "refine_edges_mirrored_tags",
+        "edges_reject_outlier_profiles", "refine_corners_bright_tags", "refine_corners_small_blurred_tags",
+        "refine_corners_flat_patch_is_left_unrefined_by_the_edges", "refine_corners_auto_blur_floor",
+        "refine_corners_tag_too_large_for_the_template", "refine_corners_quiet_zone_between_tags",
+        "refine_corners_single_tag_without_spacing")],
+    "rgbt/detect/template.py": [_DET + t for t in (
+        "refine_template_iterations", "template_acceptance_rules", "template_jacobian_against_finite_differences",
+        "project_against_opencv_and_finite_differences", "tag_model_grid_and_blur",
+        "tag_model_keeps_grids_within_02_percent",
+        "tag_model_sample_bilinear_and_derivatives", "template_windows_by_hand", "template_batches_by_hand",
+        "refine_template_empty_unfitted_and_blur_guess", "refine_template_in_batches",
+        "refine_template_follows_lens_distortion", "refine_corners_edges_and_template_against_truth",
+        "accuracy_table[template]",
+        "edges_and_template_do_not_depend_on_the_intensity_scale", "refine_corners_bright_tags",
+        "refine_corners_small_blurred_tags", "refine_corners_quiet_zone_between_tags",
+        "refine_corners_single_tag_without_spacing", "refine_edges_mirrored_tags",
+        "refine_corners_blur_guess_is_clipped", "refine_corners_tag_too_large_for_the_template",
+        "refine_corners_degenerate_quads_among_good_ones")],
 }
 
 # modules checked only in some functions (module -> qualnames; the table and the json say so): the rest of
@@ -418,7 +449,272 @@ EQUIVALENT.update({
 })
 
 # --- equivalent survivors: rgbt/detect/refine.py, edges.py, template.py ---
+_DR = "rgbt/detect/refine.py::"
+_ZZ = ("cornerSubPix's zeroZone: OpenCV builds the dead zone only when both components are >= 0 "
+       "(cornersubpix.cpp: `if (zeroZone.width >= 0 && zeroZone.height >= 0 && ...)`), so any pair with a negative "
+       "component is 'no dead zone', like (-1, -1); checked on 20 random patches too")
+_ROLL = ("np.roll by +1 instead of -1 pairs each corner with the other neighbour: the same four sides, so the "
+         "shortest side (and the window / cell size) is the same")
+_SIGN = ("the edge sign scales every profile derivative by 2 (exact in floating point); the edge fit uses it only "
+         "in ratios (centroid, variance, 0.3 x median) and sign tests, so every result is bit-identical")
+_FLOATEQ = "a float threshold met exactly (to the last bit) is the only input that tells the two comparisons apart"
+_SPX = "cornerSubPix(g, pts, (win, win), (-1, -1), crit)"
 EQUIVALENT.update({
+    _DR + "refine_subpix::win = int(np.clip(round(0.4 * bit[i]), 2, 15)) if np.isfinite(bit[i]) else 2::83::2 -> 3":
+        "unreachable: a non-finite cell size needs a non-finite (or > 1e300) corner, and such a quad is skipped "
+        "by the in-image test below before the window is used",
+    _DR + "refine_subpix::cv2." + _SPX + "::46::drop unary -": _ZZ,
+    _DR + "refine_subpix::cv2." + _SPX + "::50::drop unary -": _ZZ,
+    _DR + "refine_subpix::cv2." + _SPX + "::47::1 -> 0": _ZZ,
+    _DR + "refine_subpix::cv2." + _SPX + "::47::1 -> 2": _ZZ,
+    _DR + "refine_subpix::cv2." + _SPX + "::51::1 -> 0": _ZZ,
+    _DR + "refine_subpix::cv2." + _SPX + "::51::1 -> 2": _ZZ,
+    _DR + "refine_subpix::pts = q.astype(np.float32).reshape(-1, 1, 2).copy()::44::1 -> 2":
+        "reshape(-1, 2, 2) of 4 points is a 2x2 two-channel array: OpenCV reads the same 4 Point2f in the same "
+        "order, and the result is reshaped to (4, 2) again",
+    _DR + "refine_subpix::bit = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2).min(axis=1) / n::42::"
+    "drop unary -": _ROLL,
+    _DR + "refine_corners::bit = np.linalg.norm(np.roll(cur, -1, axis=1) - cur, axis=2).min(axis=1) / n::38::"
+    "drop unary -": _ROLL,
+    _DR + "refine_corners::corners = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)::61::1 -> 2": _NEG,
+    _DR + "refine_corners::ids = np.asarray(ids, dtype=np.int64).reshape(-1)::51::1 -> 2": _NEG,
+    _DR + "refine_corners::sign = 1.0 if dark_tags else -1.0::15::1.0 -> 2.0": _SIGN,
+    _DR + "refine_corners::sign = 1.0 if dark_tags else -1.0::38::1.0 -> 2.0": _SIGN,
+    _DR + "refine_corners::again = ~ok_e | (np.linalg.norm(cur - corners, axis=2).max(axis=1) > 0.2)::25::> -> >= (#0)":
+        _FLOATEQ,
+    _DR + "refine_corners::use_t = (bit < template_below * max(sigma, 0.3)) | ~ok_e::17::< -> <= (#0)": _FLOATEQ,
+})
+_DE = "rgbt/detect/edges.py::"
+_DO = "rgbt/detect/edges.py::_refine_edges_once::"
+_FLOOR = ("a division guard np.maximum(x, 1e-9) binds only for a side or cell under 2e-9 px; refine_corners passes "
+          "only sane quads (every side >= 2 px, rgbt.detect.geometry.sane_quads)")
+_CONV = ("the centroid iteration converges anyway (checked, not proven): on 7 rendered scenes x 2 starts (tests/"
+         "test_mutation_detect.py's tilt, inv, small, tiny, sharp, framed, distorted) the corners move by at most ")
+_LINE = "ok = (n >= 3) & (np.abs(det) > 1e-9 * np.maximum(n * n, 1))"
+_CELLS = "cells_at = [np.clip(np.floor(ui + d * lat[..., None]), 0, n - 1).astype(np.intp) for d in (-1, 0, 1)]"
+_DONE = "done = it >= 4 and np.max(np.abs(c_new - c)) < 1e-3"
+_HQ = "hq = np.maximum(h_fin, hq0 * (0.5 ** it))[:, None] if it < 4 else np.full((len(b), 1), h_fin)"
+_HQ4 = ("at it = 4 both branches give h_fin: hq0 <= 2.5 sigma + 1.5, and (2.5 sigma + 1.5) / 16 <= max(1, 1.5 sigma) = "
+        "h_fin for every sigma >= 0.07 (and sigma >= 0.2 here)")
+EQUIVALENT.update({
+    _DE + "_side_samples::u = (np.arange(n)[:, None] + frac[None, :]).reshape(-1)::57::1 -> 2": _NEG,
+    _DE + "refine_edges::if len(corners) <= step:::7::<= -> < (#0)":
+        "with len(corners) == step the loop makes one group of all tags: one part concatenated, the median of one "
+        "blur: the same arrays and value",
+    _DO + "nrm[flip] *= -1  # outward::4::* -> /": "x / -1 == x * -1 exactly",
+    _DO + 'flip = np.einsum("nsi,nsi->ns", nrm, 0.5 * (A + B) - corners.mean(axis=1)[:, None, :]) < 0::11::< -> <= '
+    "(#0)": _FLOATEQ + " (a side whose line passes exactly through the centroid)",
+    _DO + "usable = clean >= h_fin::13::>= -> > (#0)": _FLOATEQ,
+    _DO + "usable &= h_fin <= reach::14::<= -> < (#0)": _FLOATEQ,
+    _DO + "inside = np.abs(gm)[None, :] <= rq::13::<= -> < (#0)": _FLOATEQ,
+    _DO + "good = sw > 0::11::> -> >= (#0)":
+        "a profile with sw == 0 passes >= 0 but then fails sw > 0.3 * median(sw[good]) (a median of values >= 0), "
+        "and if no sw is > 0 both versions end with no good profile",
+    _DO + "good &= np.abs(c) < rq[:, 0] - 0.25::12::< -> <= (#0)": _FLOATEQ,
+    _DO + "usable &= (ui > end[..., None]) & (ui < n - end[..., None])::15::> -> >= (#0)": _FLOATEQ,
+    _DO + "usable &= (ui > end[..., None]) & (ui < n - end[..., None])::39::< -> <= (#0)": _FLOATEQ,
+    _DO + "good &= sw > 0.3 * np.median(sw[good])::16::> -> >= (#0)": _FLOATEQ,
+    _DO + _DONE + "::27::< -> <= (#0)": _FLOATEQ,
+    _DO + "keep = good & (np.abs(res) <= thr[sid])::23::<= -> < (#0)": _FLOATEQ,
+    _DO + _HQ + "::62::< -> <= (#0)": _HQ4,
+    _DO + _HQ + "::67::4 -> 5": _HQ4,
+    _DO + _CELLS + "::33::+ -> -": "d runs over (-1, 0, 1): ui - d * lat gives the same three cells",
+    _DO + "coef, okfit = _fit_lines(sid, t, c, keep, 4 * N)::50::4 -> 5":
+        "5 N rows instead of 4 N: the extra rows (no profiles, coefficients 0) are never indexed (sid < 4 N)",
+    _DO + "n_keep = np.maximum(np.bincount(sid[keep], minlength=4 * N), 1)::69::1 -> 0":
+        "a side keeps at least one profile once it has one (thr >= 3 x its RMS), so a count of 0 means no good "
+        "profile on the side, and keep stays False there whatever thr is",
+    _DO + "lat = (sigma + 0.25) / np.maximum(bit, 1e-9)  # (N, 4) cells::43::1e-09 -> 2e-09": _FLOOR,
+    _DO + "end = (sigma + 0.5) / np.maximum(bit, 1e-9)  # near a corner the perpendicular side blurs in::42::"
+    "1e-09 -> 2e-09": _FLOOR,
+    _DO + 't = np.einsum("qi,qi->q", b - A[ni, si], e[ni, si]) / np.maximum(L[ni, si], 1e-9)::80::1e-09 -> 2e-09':
+        _FLOOR,
+    _DO + "e = (B - A) / np.maximum(L, 1e-9)[..., None]::32::1e-09 -> 2e-09": _FLOOR,
+    _DE + "_intersect_sides::a_vec = nrm - (c1 / np.maximum(L, 1e-9))[..., None] * e  # (N, 4, 2)::38::1e-09 -> 2e-09":
+        _FLOOR,
+    _DE + "_blur_from_variance::sig_est = float(np.sqrt(max(v, 0.01)))::39::0.01 -> 0.02":
+        "only the start of the fixed point for v < 0.02 px^2, where h / sigma >= 7 and the truncation factor is 1 "
+        "to 1e-10: checked bit-identical for 200 variances in [0, 0.02) x h in (1, 1.5, 3, 10) (h_fin >= 1)",
+    _DE + "_intersect_sides::move = np.linalg.norm(np.nan_to_num(out - corners, nan=1e9), axis=2).max(axis=1)::59::"
+    "1000000000.0 -> 2000000000.0": "a NaN corner's move (1e9 or 2e9) is over the limit max(3, cell) either way "
+                                   "(a cell is at most the image diagonal / n)",
+    _DE + "_fit_lines::" + _LINE + "::21::> -> >= (#0)": _FLOATEQ,
+    _DE + "_fit_lines::" + _LINE + "::60::1 -> 0": "ok needs n >= 3, where max(n * n, 0) == max(n * n, 1) == n * n",
+    _DE + "_fit_lines::" + _LINE + "::60::1 -> 2": "ok needs n >= 3, where max(n * n, 2) == max(n * n, 1) == n * n",
+    _DE + "_fit_lines::c0 = np.where(ok, (sd - c1 * st) / np.maximum(n, 1), 0.0)::57::1 -> 0":
+        "the quotient is used only where ok, i.e. n >= 3 (max(n, 0) == max(n, 1) == n there)",
+    _DE + "_fit_lines::c0 = np.where(ok, (sd - c1 * st) / np.maximum(n, 1), 0.0)::57::1 -> 2":
+        "the quotient is used only where ok, i.e. n >= 3 (max(n, 2) == max(n, 1) == n there)",
+    _DO + _DONE + "::15::>= -> > (#0)": _CONV + "2.3e-7 px (one more iteration before the stop test)",
+    _DO + _DONE + "::21::4 -> 5": _CONV + "2.3e-7 px (the stop test one iteration later)",
+    _DO + _DONE + "::55::0.001 -> 0.002": _CONV + "5.9e-5 px (a looser stop test)",
+    _DO + _DONE + "::41::- -> +": _CONV + "1.9e-5 px (|c_new + c| < 1e-3 stops it only at c ~ 0, else it runs to 7)",
+    _DO + "for _ in range(2):::19::2 -> 3": _CONV + "0 px (a third outlier round keeps the same profiles)",
+})
+
+_DT = "rgbt/detect/template.py::"
+_SCALE = ("sc only scales the photometric tilt and curvature columns of J per tag; Levenberg-Marquardt with the "
+          "diagonal scaling D = diag(JtJ) takes the same steps under column scaling (up to rounding and the 1e-12 "
+          "on D), and sc changes only for a TL-BR diagonal under 2 px")
+_SIGNQ = ("a / b and a * b have the same sign for b != 0; they differ only when a0 == d0 to the last bit (no contrast "
+          "at the start)")
+_CONVT = ("the fit converges anyway (checked, not proven): on 8 rendered scenes x 2 starts (tests/"
+          "test_mutation_detect.py's tilt, inv, small, tiny, sharp, framed, distorted, ramp3) the template's corners "
+          "move by at most ")
+_WSUM = ("the summed model weights (1 - B) and B of a fitted tag (>= 30 pixels, on both sides of its black border) are "
+         "far above 2e-9")
+_UNREACH_T0 = ("unreachable: _select_pixels returns False only for a batch without tags, and template_batches never "
+               "makes an empty batch")
+_RGRID = ("the grid resolution R = clip(ceil(2.5 / sig_cells), 4, 20) is 20 for every sig_cells under 0.125, so floors "
+          "of 0.05 or 0.1 (and a g_min of exactly 0, which gives 0.05 either way) give the same R")
+_FEW = ("only a tag with fewer than 2 pixels gets another centre, and such a tag is 'few' (< 30 pixels): never "
+        "stepped, never ok, and its pixels enter only its own cost")
+EQUIVALENT.update({
+    _DT + '_TagModel.__init__::self._su = self._sv = np.zeros(0)::39::0 -> 1':
+        "never read: render compares with _su / _sv only once a grid exists, and the first render sets them",
+    _DT + '_TagModel.render::redo = (np.abs(su / self._su - 1) > 2e-3) | (np.abs(sv / self._sv - 1) > 2e-3)::20::> ->'
+    ' >= (#0)':
+        _FLOATEQ,
+    _DT + '_TagModel.render::redo = (np.abs(su / self._su - 1) > 2e-3) | (np.abs(sv / self._sv - 1) > 2e-3)::57::> ->'
+    ' >= (#0)':
+        _FLOATEQ,
+    _DT + '_TagModel.sample::flat = grids.reshape(-1)::30::1 -> 2':
+        _NEG,
+    _DT + 'refine_template::for o, r in zip(out, res, strict=True):::41::True -> False':
+        _STRICT,
+    _DT + 'template_windows::ok = np.isfinite(r).all(axis=(1, 2)) & (np.abs(r) < 1e7).all(axis=(1, 2))::44::< -> <= ('
+    '#0)':
+        _FLOATEQ,
+    _DT + 'template_windows::r = np.where(np.isfinite(r), r, 0.0)::36::0.0 -> 1.0':
+        "non-finite ring points: ok is already False for that tag, whose lo / hi are never used",
+    _DT + 'template_windows::hi = np.clip(np.ceil(r.max(axis=1)), -1, [w_img - 1, h_img - 1])::42::1 -> 2':
+        "a hi below 0 fails hi >= lo (lo >= 0) whether it is clipped at -1 or -2",
+    _DT + 'template_windows::area = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0) * np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)::'
+    '47::0 -> 1':
+        "a count clipped at 0 or 1 differs only where hi < lo, and such a window is refused by hi >= lo anyway",
+    _DT + 'template_windows::area = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0) * np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)::'
+    '88::0 -> 1':
+        "a count clipped at 0 or 1 differs only where hi < lo, and such a window is refused by hi >= lo anyway",
+    _DT + '_TemplateFit.__init__::self.bit = np.linalg.norm(np.roll(corners, -1, axis=1) - corners, axis=2).min(axis='
+    '1) / n::51::drop unary -':
+        _ROLL,
+    _DT + '_TemplateFit._select_pixels::return False::12::return None':
+        _UNREACH_T0,
+    _DT + '_TemplateFit._select_pixels::return False::19::False -> True':
+        _UNREACH_T0,
+    _DT + '_TemplateFit._select_pixels::out_u, out_v = (pu < 0) | (pu > n), (pv < 0) | (pv > n)::24::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::out_u, out_v = (pu < 0) | (pu > n), (pv < 0) | (pv > n)::35::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::out_u, out_v = (pu < 0) | (pu > n), (pv < 0) | (pv > n)::45::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::out_u, out_v = (pu < 0) | (pu > n), (pv < 0) | (pv > n)::56::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::sel = (pu > -g_out) & (pu < n + g_out) & (pv > -g_out) & (pv < n + g_out) & ~'
+    '(out_u & out_v)::15::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::sel = (pu > -g_out) & (pu < n + g_out) & (pv > -g_out) & (pv < n + g_out) & ~'
+    '(out_u & out_v)::31::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::sel = (pu > -g_out) & (pu < n + g_out) & (pv > -g_out) & (pv < n + g_out) & ~'
+    '(out_u & out_v)::50::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::sel = (pu > -g_out) & (pu < n + g_out) & (pv > -g_out) & (pv < n + g_out) & ~'
+    '(out_u & out_v)::66::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::cnt0 = np.maximum(np.bincount(tag_of, minlength=T), 1)::60::1 -> 0':
+        "every tag of a batch has a window of at least one pixel, so its count is >= 1 = max(count, 0)",
+    _DT + '_TemplateFit._select_pixels::sig_cells = max(0.05, sigma * g_min) if math.isfinite(g_min) and g_min > 0 el'
+    'se 0.05::24::0.05 -> 0.1':
+        _RGRID,
+    _DT + '_TemplateFit._select_pixels::sig_cells = max(0.05, sigma * g_min) if math.isfinite(g_min) and g_min > 0 el'
+    'se 0.05::73::> -> >= (#0)':
+        _RGRID,
+    _DT + '_TemplateFit._select_pixels::sig_cells = max(0.05, sigma * g_min) if math.isfinite(g_min) and g_min > 0 el'
+    'se 0.05::88::0.05 -> 0.1':
+        _RGRID,
+    _DT + '_TemplateFit._select_pixels::sel &= (B_sel > 0.002) & (B_sel < 0.998)::16::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::sel &= (B_sel > 0.002) & (B_sel < 0.998)::34::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit._start::xc = np.bincount(tag_of, x, T) / np.maximum(counts, 1)::60::1 -> 0':
+        _FEW,
+    _DT + '_TemplateFit._start::xc = np.bincount(tag_of, x, T) / np.maximum(counts, 1)::60::1 -> 2':
+        _FEW,
+    _DT + '_TemplateFit._start::yc = np.bincount(tag_of, y, T) / np.maximum(counts, 1)::60::1 -> 0':
+        _FEW,
+    _DT + '_TemplateFit._start::yc = np.bincount(tag_of, y, T) / np.maximum(counts, 1)::60::1 -> 2':
+        _FEW,
+    _DT + '_TemplateFit._start::sc = np.maximum(np.linalg.norm(corners[:, 0] - corners[:, 2], axis=1), 1.0)::79::1.0 '
+    '-> 2.0':
+        _SCALE,
+    _DT + '_TemplateFit._start::a0 = np.bincount(tag_of, (1 - B0) * obs, T) / np.maximum(wa, 1e-9)::69::1e-09 -> 2e-09':
+        _WSUM,
+    _DT + '_TemplateFit._start::d0 = np.bincount(tag_of, B0 * obs, T) / np.maximum(wb, 1e-9)::63::1e-09 -> 2e-09':
+        _WSUM,
+    _DT + '_TemplateFit.solve::JtJ = np.stack([J[:, a:b] @ J[:, a:b].T for a, b in zip(starts, ends, strict=True)]).a'
+    'stype(np.float64)::89::True -> False':
+        _STRICT,
+    _DT + '_TemplateFit.solve::Jtr = np.stack([J[:, a:b] @ r[a:b] for a, b in zip(starts, ends, strict=True)]).astype'
+    '(np.float64)::84::True -> False':
+        _STRICT,
+    _DT + '_TemplateFit.solve::step[few] = 0.0::24::0.0 -> 1.0':
+        "a few-pixel tag is done from the start, so its step is never accepted (better needs ~done)",
+    _DT + '_TemplateFit.solve::I_new, _ = self.evaluate(Hn, bn, pn, False)::49::False -> True':
+        "the same intensities; the Jacobian computed along is dropped",
+    _DT + '_TemplateFit.solve::better = (cost_new < cost) & (jump <= np.maximum(1.0, 0.4 * bit)) & ~done::22::< -> <='
+    ' (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit.solve::better = (cost_new < cost) & (jump <= np.maximum(1.0, 0.4 * bit)) & ~done::42::<= -> <'
+    ' (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::31::< -> <= (#0)':
+        _FLOATEQ,
+    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::59::> -> >= (#0)':
+        _FLOATEQ,
+    _DT + '_refine_template_batch::return corners.copy(), quad_centres(corners), np.zeros(T, bool), np.full(T, sigma)'
+    '::8::return None':
+        _UNREACH_T0,
+    _DT + "_TemplateFit.result::& (phot[:, 3] * (self.a0 - self.d0) > 0) & ~self.few & (np.abs(bow).max(axis=1) < 0.1 "
+    "* bit * n))::70::< -> <= (#0)": _FLOATEQ,
+    _DT + "_TemplateFit.result::& (phot[:, 3] * (self.a0 - self.d0) > 0) & ~self.few & (np.abs(bow).max(axis=1) < 0.1 "
+    "* bit * n))::17::* -> /": _SIGNQ,
+    _DT + "_TemplateFit.result::ok = (np.isfinite(pts).all(axis=(1, 2)) & (move <= np.maximum(3.0, bit))::51::<= -> < "
+    "(#0)": _FLOATEQ,
+    _DT + '_TemplateFit._select_pixels::model = _TagModel(cells, R, margin=2)::43::2 -> 3':
+        _CONVT + "2.9e-4 px (a wider white margin around the model grid)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::30::0 -> 1':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::33::0 -> 1':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::36::1 -> 2':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::49::0 -> 1':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::73::1 -> 2':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::78::0 -> 1':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit._start::self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], '
+    'np.float64)::89::1 -> 2':
+        _CONVT + "2.5e-4 px (these corners only measure how far a step moves the tag: trust region and stop)",
+    _DT + '_TemplateFit.evaluate::for _ in range(3):  # fixed point of H(p) = x - bow(p); the bow is a fraction of a p'
+    'ixel::27::3 -> 4':
+        _CONVT + "4.8e-5 px (the bow's fixed point has converged after 3 steps)",
+    _DT + '_TemplateFit.solve::D = np.einsum("tii->ti", JtJ) + 1e-12::16::+ -> -':
+        _CONVT + "1e-13 px (D is the diagonal of JtJ, many orders above 1e-12)",
+    _DT + '_TemplateFit.solve::D = np.einsum("tii->ti", JtJ) + 1e-12::44::1e-12 -> 2e-12':
+        _CONVT + "1e-13 px (D is the diagonal of JtJ, many orders above 1e-12)",
+    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::38::0.005 -> 0.01':
+        _CONVT + "4.6e-4 px (a looser stop test)",
+    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::65::1000000.0 -> 2000000.0':
+        _CONVT + "0 px (no tag reaches the heavy-damping stop)",
 })
 
 _CMP_FLIP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
