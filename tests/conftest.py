@@ -187,6 +187,7 @@ SCOPE_GROUPS = {"test_realdata.py": "real photographs", "test_realdata_verdict.p
                 "test_realdata_chessboard_sb.py": "real photographs"}
 
 
+@pytest.hookimpl(optionalhook=True)  # xdist's hook: unknown where xdist is off (-p no:xdist)
 def pytest_xdist_make_scheduler(config, log):
     """``--dist loadscope`` with SCOPE_GROUPS: a grouped module's scope is its group's name."""
     if config.getvalue("dist") != "loadscope":
