@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import fcntl
 import io
-import os
-import shutil
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -32,33 +28,11 @@ def rig():
     return make_rig(seed=0)
 
 
-def built_once(tmp_path_factory, name: str, build: Callable[[Path], object]) -> Path:
-    """A folder ``build(folder)`` fills, built once per test run and shared by every xdist worker of the run.
-
-    The first worker to ask builds it under an exclusive lock on a file beside the workers' temporary folders
-    (``getbasetemp().parent``, common to the workers of one run); the others wait on the lock and reuse it (a
-    ``.done`` marker written last, so a build that failed is started again, not reused). Without xdist: a
-    plain ``mktemp``. Tests read these folders and never write into them.
-    """
-    if os.environ.get("PYTEST_XDIST_WORKER") is None:
-        out = tmp_path_factory.mktemp(name)
-        build(out)
-        return out
-    root = tmp_path_factory.getbasetemp().parent
-    out, done = root / f"shared-{name}", root / f"shared-{name}.done"
-    with open(root / f"shared-{name}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        if not done.exists():
-            shutil.rmtree(out, ignore_errors=True)
-            out.mkdir()
-            build(out)
-            done.touch()
-    return out
-
-
 @pytest.fixture(scope="session")
 def flight_dir(tmp_path_factory) -> Path:
     """A rendered synthetic flight: 24 board pairs (1.2-2.6 m) and 4 facade scenes (20-40 m); built once per run."""
+    from helpers import built_once
+
     return built_once(tmp_path_factory, "flight",
                       lambda out: generate_dataset(out, n_board=24, n_facade=4, seed=0, progress=False))
 
@@ -108,7 +82,7 @@ def exact0(rig):
 # board with two holes.
 @pytest.fixture(scope="session")
 def flight_a(tmp_path_factory):
-    from helpers import calibrate_flight
+    from helpers import built_once, calibrate_flight
 
     def build(out):
         generate_dataset(out, n_board=14, n_facade=3, seed=0, rgb_size=(1600, 1200), progress=False)
@@ -120,7 +94,7 @@ def flight_a(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def flight_b(tmp_path_factory):
-    from helpers import PAPER_BOARD, calibrate_flight
+    from helpers import PAPER_BOARD, built_once, calibrate_flight
 
     def build(out):
         generate_dataset(out, n_board=12, n_facade=3, seed=5, rgb_size=(2000, 1500), baseline_m=0.03,

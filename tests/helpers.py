@@ -5,10 +5,12 @@ Import as ``from helpers import ...`` (pytest puts tests/ on sys.path through te
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import math
 import os
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -62,20 +64,41 @@ def rank_corr(a: np.ndarray, b: np.ndarray) -> float:
 
 REPO = Path(__file__).resolve().parents[1]
 
+
+def built_once(tmp_path_factory, name: str, build: Callable[[Path], object]) -> Path:
+    """A folder ``build(folder)`` fills, built once per test run and shared by every xdist worker of the run.
+
+    The first caller builds it under an exclusive lock on a file beside the workers' temporary folders
+    (``getbasetemp().parent``, common to the workers of one run; without xdist the session's own
+    ``getbasetemp()``); later callers wait on the lock and reuse it (a ``.done`` marker written last, so a build
+    that failed is started again, not reused). Tests read these folders and never write into them.
+    """
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    out, done = root / f"shared-{name}", root / f"shared-{name}.done"
+    with open(root / f"shared-{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            shutil.rmtree(out, ignore_errors=True)
+            out.mkdir()
+            build(out)
+            done.touch()
+    return out
+
+
 # ---- export: a small rendered flight, clean and dirty copies
 EXPORT_RIG = {"rgb_size": (800, 600), "thermal_size": (160, 128)}
-_EXPORT_DATA: dict[str, Path] = {}
 
 
 def export_data(tmp_path_factory) -> Path:
     """clean/ (3 pairs + masks), dirty/ (3 pairs, a truncated JPEG with its twin, an RGB without twin).
 
-    Rendered once per test session (the export test files share it; none writes into it).
+    Rendered once per test run (``built_once``: the export test files share it; none writes into it).
     """
-    key = str(tmp_path_factory.getbasetemp())
-    if key in _EXPORT_DATA:
-        return _EXPORT_DATA[key]
-    root = tmp_path_factory.mktemp("export")
+    return built_once(tmp_path_factory, "export", _fill_export_data)
+
+
+def _fill_export_data(root: Path) -> None:
     flight = generate_dataset(root / "flight", n_board=0, n_facade=3, seed=0, progress=False, **EXPORT_RIG)
     save_calibration(make_rig(seed=0, **EXPORT_RIG).calibration(distance_m=30.0), root / "calibration.json")
     for kind in ("clean", "dirty"):
@@ -89,8 +112,6 @@ def export_data(tmp_path_factory) -> Path:
     yy, xx = np.mgrid[0:128, 0:160]
     for i in range(3):
         cv2.imwrite(str(root / f"clean/masks/scene_{i:03d}.png"), ((yy // 32 + xx // 40 + i) % 5).astype(np.uint8))
-    _EXPORT_DATA[key] = root
-    return root
 
 
 def export_source(data: Path, kind: str = "clean", **kw) -> RGBTDataset:
