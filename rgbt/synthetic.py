@@ -27,6 +27,7 @@ from tqdm import tqdm
 from rgbt.board import Board, pattern_valid_keys
 from rgbt.calibration import CameraModel, Extrinsics, Homography, RigCalibration, homography_from_extrinsics
 from rgbt.errors import DatasetError
+from rgbt.synthetic_raster import block_mean, blur, smooth_noise, subsample_rays, vignetting
 from rgbt.utils import read_json_file
 
 __all__ = [
@@ -108,7 +109,6 @@ class SyntheticRig:
         # Sub-samples per pixel side: thermal tags can be ~2 px per cell at grazing angles, where a
         # single bilinear texture lookup per pixel would alias; the block mean is exact area sampling.
         self.supersample = {"rgb": 1, "thermal": 3}
-        self._rays: dict[str, np.ndarray] = {}
         self._textures: dict[tuple[int, int], tuple[np.ndarray, float]] = {}
 
     # -------------------------------------------------------------------------------- truth
@@ -193,20 +193,6 @@ class SyntheticRig:
         return poses
 
     # -------------------------------------------------------------------------------- rendering
-    def _camera_rays(self, name: str) -> np.ndarray:
-        """Normalized undistorted ray (x, y) of every sub-sample, (H*ss, W*ss, 2) float64, cached."""
-        if name not in self._rays:
-            cam = self.camera(name)
-            w, h = cam.image_size
-            ss = self.supersample[name]
-            # Sub-sample k of pixel i sits at i + (k + 0.5) / ss - 0.5 (OpenCV pixel centres).
-            us = (np.arange(w * ss, dtype=np.float64) + 0.5) / ss - 0.5
-            vs = (np.arange(h * ss, dtype=np.float64) + 0.5) / ss - 0.5
-            uu, vv = np.meshgrid(us, vs)
-            pts = np.stack([uu.ravel(), vv.ravel()], axis=1)
-            self._rays[name] = cam.undistort_points(pts, to_normalized=True).reshape(h * ss, w * ss, 2)
-        return self._rays[name]
-
     def _texture(self, board: Board, px_per_m: float) -> tuple[np.ndarray, float, float]:
         # Reuse textures within a factor of sqrt(2) of the wanted resolution.
         level = int(round(2 * math.log2(px_per_m)))
@@ -222,16 +208,24 @@ class SyntheticRig:
 
     def _board_coords(self, name: str, R_c: np.ndarray, t_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Board-plane coordinates (metres) seen by every pixel and ray depth; (H, W) each."""
-        rays = self._camera_rays(name)
-        x, y = rays[..., 0], rays[..., 1]
+        x, y = subsample_rays(self.camera(name), self.supersample[name])
         r3 = R_c[:, 2]
-        denom = r3[0] * x + r3[1] * y + r3[2]
+        # in place, in the order of the plain expressions (bit-identical; these arrays are the render's bulk)
+        denom = r3[0] * x
+        denom += r3[1] * y
+        denom += r3[2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            s = (r3 @ t_c) / denom
-        # q = R_c^T (s d - t_c)
-        qx = R_c[0, 0] * (s * x) + R_c[1, 0] * (s * y) + R_c[2, 0] * s - R_c[:, 0] @ t_c
-        qy = R_c[0, 1] * (s * x) + R_c[1, 1] * (s * y) + R_c[2, 1] * s - R_c[:, 1] @ t_c
-        return qx, qy, s
+            s = np.divide(r3 @ t_c, denom, out=denom)
+        sx, sy = s * x, s * y
+
+        def plane(k: int) -> np.ndarray:  # q_k = R_c[:, k] . (s d - t_c)
+            q = R_c[0, k] * sx
+            q += R_c[1, k] * sy
+            q += R_c[2, k] * s
+            q -= R_c[:, k] @ t_c
+            return q
+
+        return plane(0), plane(1), s
 
     def _albedo(self, board: Board, name: str, R_c: np.ndarray, t_c: np.ndarray) -> tuple[np.ndarray, ...]:
         """Board albedo (1 = plate, 0 = tag ink) per pixel, the plate mask, and board coordinates."""
@@ -241,10 +235,20 @@ class SyntheticRig:
         depth = float(np.linalg.norm(R_c @ centre + t_c))
         footprint = depth / (cam.K[0, 0] * self.supersample[name])  # metres per sub-sample at the centre
         tex, margin, ppm = self._texture(board, 1.5 / footprint)
-        mx = ((qx + margin) * ppm - 0.5).astype(np.float32)
-        my = ((qy + margin) * ppm - 0.5).astype(np.float32)
+
+        def texel(q: np.ndarray) -> np.ndarray:  # ((q + margin) * ppm - 0.5) as float32, one temporary
+            m = q + margin
+            m *= ppm
+            m -= 0.5
+            return m.astype(np.float32)
+
+        mx, my = texel(qx), texel(qy)
         w_m, h_m = board.size_m
-        inside = (s > 0) & (qx > -margin) & (qx < w_m + margin) & (qy > -margin) & (qy < h_m + margin)
+        inside = s > 0
+        inside &= qx > -margin
+        inside &= qx < w_m + margin
+        inside &= qy > -margin
+        inside &= qy < h_m + margin
         alb = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
         return alb, inside, qx, qy
 
@@ -346,17 +350,23 @@ class SyntheticRig:
         alb, inside, qx, qy = self._albedo(board, "rgb", R_c, t_c)
         h, w = alb.shape
         if kind == "facade":
-            bg = _bricks(qx, qy, scale=1.5)[..., None] * np.array([0.55, 0.32, 0.25]) + 0.15
+            pattern, colour, offset = _bricks(qx, qy, scale=1.5), np.array([0.55, 0.32, 0.25]), 0.15
         else:
-            bg = _smooth_noise((h, w), rng, 6, 0.25)[..., None] * np.array([0.8, 0.75, 0.7]) + 0.35
+            pattern, colour, offset = smooth_noise((h, w), rng, 6, 0.25), np.array([0.8, 0.75, 0.7]), 0.35
         plate = np.array([0.80, 0.81, 0.83])
         ink = np.array([0.08, 0.08, 0.09])
-        light = 0.85 + 0.3 * _smooth_noise((h, w), rng, 2, 1.0)[..., None]
-        board_col = ink + (plate - ink) * alb[..., None]
-        img = _block_mean(np.where(inside[..., None], board_col, bg) * light, self.supersample["rgb"])
-        img = _blur(img.astype(np.float32), self.blur_px["rgb"])
-        img = img * 255 + rng.normal(0, 2.0, img.shape)
-        return np.clip(img, 0, 255).astype(np.uint8)
+        light = 0.85 + 0.3 * smooth_noise((h, w), rng, 2, 1.0)
+        # one channel at a time: (bg or board colour) * light, the same float64 operations as on (H, W, 3)
+        shaded = np.empty((h, w, 3), np.float64)
+        for c in range(3):
+            ch = np.where(inside, ink[c] + (plate[c] - ink[c]) * alb, pattern * colour[c] + offset)
+            ch *= light
+            shaded[..., c] = ch
+        img = block_mean(shaded, self.supersample["rgb"])
+        img = blur(img.astype(np.float32), self.blur_px["rgb"])
+        noise = rng.normal(0, 2.0, img.shape)
+        noise += img * 255
+        return np.clip(noise, 0, 255, out=noise).astype(np.uint8)
 
     def _shade_thermal(self, board: Board, R_c, t_c, rng, kind) -> np.ndarray:
         alb, inside, qx, qy = self._albedo(board, "thermal", R_c, t_c)
@@ -369,16 +379,17 @@ class SyntheticRig:
         if kind == "facade":
             bg = 0.45 + 0.15 * _bricks(qx, qy, scale=1.5)
         else:
-            bg = 0.50 + 0.12 * _smooth_noise((h, w), rng, 4, 1.0)
+            bg = 0.50 + 0.12 * smooth_noise((h, w), rng, 4, 1.0)
         plate_t, ink_t = (metal, vinyl) if self.thermal_ink == "hot" else (vinyl, metal)
         temp = np.where(inside, plate_t + (ink_t - plate_t) * (1.0 - alb), bg)
-        yy, xx = np.mgrid[0:h, 0:w]
-        r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
-        temp = temp * (1.0 - 0.12 * r2) + 0.05 * (xx / w)  # vignetting and a sensor gradient
-        temp = _block_mean(temp, self.supersample["thermal"])
-        temp = _blur(temp.astype(np.float32), self.blur_px["thermal"])
-        img = temp * 255 + rng.normal(0, 2.5, temp.shape)
-        return np.clip(img, 0, 255).astype(np.uint8)
+        vignetting_, gradient = vignetting(h, w)
+        temp *= vignetting_  # vignetting and a sensor gradient
+        temp += gradient
+        temp = block_mean(temp, self.supersample["thermal"])
+        temp = blur(temp.astype(np.float32), self.blur_px["thermal"])
+        noise = rng.normal(0, 2.5, temp.shape)
+        noise += temp * 255
+        return np.clip(noise, 0, 255, out=noise).astype(np.uint8)
 
 
 def _drawn_outline(board: Board) -> np.ndarray:
@@ -408,26 +419,6 @@ def _in_view(cam: CameraModel, Xc: np.ndarray, R_c: np.ndarray, border_px: float
         return False
     back = cam.undistort_points(uv, to_normalized=True)
     return bool(np.all(np.linalg.norm(back - Xc[:, :2] / Xc[:, 2:3], axis=1) < 1e-6))
-
-
-def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian optical blur of ``sigma`` px (none for 0)."""
-    return cv2.GaussianBlur(img, (0, 0), sigma) if sigma > 0 else img
-
-
-def _block_mean(img: np.ndarray, ss: int) -> np.ndarray:
-    """Average ss x ss blocks: (H*ss, W*ss, ...) -> (H, W, ...)."""
-    if ss == 1:
-        return img
-    h, w = img.shape[0] // ss, img.shape[1] // ss
-    return img.reshape(h, ss, w, ss, *img.shape[2:]).mean(axis=(1, 3))
-
-
-def _smooth_noise(shape: tuple[int, int], rng: np.random.Generator, cells: int, amp: float) -> np.ndarray:
-    """Low-frequency noise in [-amp, amp] (bicubic upsampling of a coarse random grid)."""
-    h, w = shape
-    coarse = rng.uniform(-1, 1, (cells + 1, cells + 1)).astype(np.float32)
-    return cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC) * amp
 
 
 def _bricks(qx: np.ndarray, qy: np.ndarray, scale: float) -> np.ndarray:

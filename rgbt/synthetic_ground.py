@@ -35,6 +35,7 @@ import numpy as np
 from rgbt.board.render import tag_cells
 from rgbt.io.xmp import dji_xmp_packet, jpeg_with_xmp, png_with_xmp
 from rgbt.synthetic import SyntheticRig
+from rgbt.synthetic_raster import block_mean
 from rgbt.utils import bilinear
 
 __all__ = [
@@ -203,13 +204,6 @@ def _cast(planes: list[ScenePlane], cam: Any, ss: int) -> tuple[np.ndarray, np.n
     return alb, depth, index
 
 
-def _block_mean(img: np.ndarray, ss: int) -> np.ndarray:
-    if ss == 1:
-        return img
-    h, w = img.shape[0] // ss, img.shape[1] // ss
-    return img.reshape(h, ss, w, ss, *img.shape[2:]).mean(axis=(1, 3))
-
-
 def _render(rig: SyntheticRig, planes: list[ScenePlane], rng: np.random.Generator) -> tuple[np.ndarray, ...]:
     """(rgb uint8 (H, W, 3), thermal uint8 (h, w), RGB Z depth in metres (H, W), inf where no plane).
 
@@ -220,7 +214,7 @@ def _render(rig: SyntheticRig, planes: list[ScenePlane], rng: np.random.Generato
     rgb = np.clip(rgb + rng.normal(0, 2.0, rgb.shape), 0, 255).astype(np.uint8)
     th_planes = [p.to_camera(rig.R, rig.t) for p in planes]
     alb_t, _, _ = _cast(th_planes, rig.thermal, 2)
-    temp = 0.25 + 0.55 * (1.0 - _block_mean(alb_t, 2))  # tags (dark paint) read warm: inverted polarity
+    temp = 0.25 + 0.55 * (1.0 - block_mean(alb_t, 2))  # tags (dark paint) read warm: inverted polarity
     h, w = temp.shape
     yy, xx = np.mgrid[0:h, 0:w]
     temp = temp * (1 - 0.1 * (((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)))

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from rgbt.board import Board
 from rgbt.synthetic import SyntheticRig, facade_board, make_rig
+from rgbt.synthetic_raster import block_mean
 
 __all__ = [
     "CLASS_COLOURS",
@@ -145,13 +146,6 @@ def _rays(rig: SyntheticRig, name: str, ss: int) -> np.ndarray:
         h * ss, w * ss, 2)
 
 
-def _block_mean(img: np.ndarray, ss: int) -> np.ndarray:
-    if ss == 1:
-        return img
-    h, w = img.shape[0] // ss, img.shape[1] // ss
-    return img.reshape(h, ss, w, ss, *img.shape[2:]).mean(axis=(1, 3))
-
-
 class SceneRenderer:
     """Training scenes of one synthetic rig (the rays of both cameras are computed once and reused)."""
 
@@ -216,8 +210,8 @@ def _paint(img: np.ndarray, labels: np.ndarray, below_roof_m: np.ndarray, ss: in
             paint[sel] = shade * grad[:, None]
         else:
             paint[sel] = shade
-    alpha = _block_mean(alpha, ss)
-    paint = _block_mean(paint, ss)
+    alpha = block_mean(alpha, ss)
+    paint = block_mean(paint, ss)
     alpha = cv2.GaussianBlur(alpha, (0, 0), blur)
     paint = cv2.GaussianBlur(paint, (0, 0), blur).reshape(*alpha.shape, c)
     base = img.astype(np.float32) / 255.0

@@ -3,12 +3,21 @@
 from __future__ import annotations
 
 import io
+import os
 from pathlib import Path
 
 import pytest
 
 from rgbt.calibration import load_calibration
 from rgbt.synthetic import generate_dataset, load_ground_truth, make_rig
+
+# --- speed (issue 13): glibc returns every freed block over its mmap threshold (at most 32 MB) to the kernel, so
+# the suite's many 2400x1800 float64 images (35 MB each) were fresh zeroed pages on every allocation: ~25 % of the
+# suite's CPU went to page faults. Set before the xdist workers and the tests' subprocesses start (they inherit
+# it); other C libraries ignore these names. Memory the tests measure (RSS slopes, peaks under address-space
+# limits) is unchanged by where glibc takes a block from.
+for _name in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_"):
+    os.environ.setdefault(_name, str(1 << 30))
 
 
 @pytest.fixture

@@ -19,7 +19,7 @@ LAYERS: dict[str, int] = {
     "rgbt.io": 1,
     "rgbt.board": 2,
     "rgbt.calibration": 3, "rgbt.planes": 3, "rgbt.pixels": 3, "rgbt.depth": 3,
-    "rgbt.synthetic": 4, "rgbt.synthetic_ground": 4, "rgbt.synthetic_scenes": 4,
+    "rgbt.synthetic": 4, "rgbt.synthetic_ground": 4, "rgbt.synthetic_scenes": 4, "rgbt.synthetic_raster": 4,
     "rgbt.detect": 5, "rgbt.patterns": 5,
     "rgbt.intrinsics": 6,
     "rgbt.pairing": 7,

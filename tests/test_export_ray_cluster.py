@@ -49,11 +49,13 @@ def _session_pids(sid: int) -> list[int]:
 
 
 def _stop(procs: list[subprocess.Popen]) -> None:
-    """SIGTERM each node's session, wait, then SIGKILL what is left of those sessions (only ours)."""
+    """SIGTERM each node's session, wait up to 3 s, then SIGKILL what is left of those sessions (only ours).
+
+    Some of a node's processes outlive SIGTERM (a 20 s wait always ran out): the wait is kept short."""
     for p in procs:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(p.pid, signal.SIGTERM)
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + 3
     while time.monotonic() < deadline and any(_session_pids(p.pid) for p in procs):
         time.sleep(0.5)
     for p in procs:

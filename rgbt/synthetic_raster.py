@@ -1,0 +1,65 @@
+"""Raster primitives of the synthetic renderers: sub-sample rays (cached), block means, blur, smooth noise.
+
+Shared by :mod:`rgbt.synthetic`, :mod:`rgbt.synthetic_ground` and :mod:`rgbt.synthetic_scenes`. Pixel centres
+sit at integer coordinates (OpenCV's convention); sub-sample k of pixel i at ``i + (k + 0.5) / ss - 0.5``.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import cv2
+import numpy as np
+
+from rgbt.calibration import CameraModel
+
+
+def subsample_rays(cam: CameraModel, ss: int) -> tuple[np.ndarray, np.ndarray]:
+    """Normalized undistorted rays ``x, y`` of every sub-sample of ``cam``: two read-only (H*ss, W*ss) float64
+    arrays. The last 4 cameras' are cached (by model, size, K and distortion), so rigs of one seed share them."""
+    return _rays_of(cam.model, cam.image_size, cam.K.tobytes(), cam.dist_coeffs.tobytes(), ss)
+
+
+@functools.lru_cache(maxsize=4)
+def _rays_of(model: str, size: tuple[int, int], K: bytes, dist: bytes, ss: int) -> tuple[np.ndarray, np.ndarray]:
+    cam = CameraModel(size, np.frombuffer(K).reshape(3, 3), np.frombuffer(dist), model)
+    w, h = size
+    us = (np.arange(w * ss, dtype=np.float64) + 0.5) / ss - 0.5
+    vs = (np.arange(h * ss, dtype=np.float64) + 0.5) / ss - 0.5
+    uu, vv = np.meshgrid(us, vs)
+    xy = cam.undistort_points(np.stack([uu.ravel(), vv.ravel()], axis=1), to_normalized=True).reshape(h * ss, w * ss, 2)
+    return _read_only(np.ascontiguousarray(xy[..., 0])), _read_only(np.ascontiguousarray(xy[..., 1]))
+
+
+@functools.lru_cache(maxsize=4)
+def vignetting(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """A thermal sensor's vignetting factor (1 at the centre, 0.88 in the corners) and additive left-to-right
+    gradient (0 to 0.05) on an (h, w) grid: two read-only float64 arrays, cached."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
+    return _read_only(1.0 - 0.12 * r2), _read_only(0.05 * (xx / w))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+def block_mean(img: np.ndarray, ss: int) -> np.ndarray:
+    """Average ss x ss blocks: (H*ss, W*ss, ...) -> (H, W, ...) (exact area sampling of the sub-samples)."""
+    if ss == 1:
+        return img
+    h, w = img.shape[0] // ss, img.shape[1] // ss
+    return img.reshape(h, ss, w, ss, *img.shape[2:]).mean(axis=(1, 3))
+
+
+def blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian optical blur of ``sigma`` px (none for 0)."""
+    return cv2.GaussianBlur(img, (0, 0), sigma) if sigma > 0 else img
+
+
+def smooth_noise(shape: tuple[int, int], rng: np.random.Generator, cells: int, amp: float) -> np.ndarray:
+    """Low-frequency noise in [-amp, amp], (H, W) float32 (bicubic upsampling of a coarse random grid)."""
+    h, w = shape
+    coarse = rng.uniform(-1, 1, (cells + 1, cells + 1)).astype(np.float32)
+    return cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC) * amp
