@@ -11,13 +11,29 @@ import pytest
 from rgbt.calibration import load_calibration
 from rgbt.synthetic import generate_dataset, load_ground_truth, make_rig
 
-# --- speed (issue 13): glibc returns every freed block over its mmap threshold (at most 32 MB) to the kernel, so
-# the suite's many 2400x1800 float64 images (35 MB each) were fresh zeroed pages on every allocation: ~25 % of the
-# suite's CPU went to page faults. Set before the xdist workers and the tests' subprocesses start (they inherit
-# it); other C libraries ignore these names. Memory the tests measure (RSS slopes, peaks under address-space
-# limits) is unchanged by where glibc takes a block from.
-for _name in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_"):
-    os.environ.setdefault(_name, str(1 << 30))
+# --- speed (issue 13): the environment of the xdist workers and of the tests' subprocesses (they inherit the
+# controller's, set here before they start)
+WORKER_ENV = {
+    # glibc returns every freed block over its mmap threshold (at most 32 MB) to the kernel, so the suite's many
+    # 2400x1800 float64 images (35 MB each) were fresh zeroed pages on every allocation: ~25 % of the suite's CPU
+    # went to page faults. Other C libraries ignore these names. What the memory tests measure (RSS slopes, peaks
+    # under address-space limits) does not depend on where glibc takes a block from.
+    "MALLOC_MMAP_THRESHOLD_": str(1 << 30), "MALLOC_TRIM_THRESHOLD_": str(1 << 30),
+}
+# With xdist workers on every core, one thread per worker: torch's and OpenBLAS's OpenMP pools and OpenCV's
+# pthreads pool of each worker otherwise spin against the other worker's (measured on 2 cores: 32 % less wall time
+# and 29 % less CPU for the same tests).
+WORKER_THREADS = {"OMP_NUM_THREADS": "1", "OPENCV_FOR_THREADS_NUM": "1"}
+
+
+def pytest_configure(config):
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        return  # a worker: the controller set its environment before starting it
+    env = dict(WORKER_ENV)
+    if (config.getoption("numprocesses", default=None) or 0) > 1:
+        env.update(WORKER_THREADS)
+    for name, value in env.items():
+        os.environ.setdefault(name, value)
 
 
 @pytest.fixture
@@ -112,6 +128,18 @@ def flight_b(tmp_path_factory):
 
     out = built_once(tmp_path_factory, "rig_b", build)
     return out, load_calibration(out / "calibration.json"), load_ground_truth(out)
+
+
+# --- speed (issue 13): tests that calibrate the same rendered flights with different options share detections
+@pytest.fixture
+def shared_detections(monkeypatch):
+    """``rgbt.detect.files.detect`` (what every file detection goes through) remembered across this worker's tests
+    (``helpers.memo_detect``); opt-in per module with ``pytestmark = pytest.mark.usefixtures("shared_detections")``."""
+    from helpers import memo_detect
+
+    import rgbt.detect.files as files
+
+    monkeypatch.setattr(files, "detect", memo_detect(files.detect))
 
 
 # --- cli/flaky (issue 13): every test starts from the same global random state

@@ -86,6 +86,37 @@ def built_once(tmp_path_factory, name: str, build: Callable[[Path], object]) -> 
     return out
 
 
+# ---- speed: detections shared between tests that detect the same image the same way
+_DETECTIONS: dict[tuple, object] = {}
+
+
+def memo_detect(detect: Callable) -> Callable:
+    """``rgbt.detect.detect`` remembered for this worker process: the same image content (its bytes, shape and dtype,
+    wherever the file lies), board and options give a deep copy of the first result, with this call's ``path``.
+
+    Detection is deterministic, so a hit returns exactly what the call would; a call with ``debug_dir`` (it
+    writes files) is always run. Only tests that ask for it (the ``shared_detections`` fixture) use it: the CLI
+    and pipeline tests that calibrate the same rendered flights with different options.
+    """
+    import copy
+    import json
+
+    def memo(image: np.ndarray, board: Board, **kwargs):
+        if kwargs.get("debug_dir") is not None:
+            return detect(image, board, **kwargs)
+        arr = np.ascontiguousarray(image)
+        opts = {k: str(v) for k, v in kwargs.items() if k != "path"}
+        key = (hashlib.blake2b(arr.data, digest_size=16).hexdigest(), arr.shape, arr.dtype.str,
+               json.dumps(board.to_dict(), sort_keys=True, default=str), tuple(sorted(opts.items())))
+        if key not in _DETECTIONS:
+            _DETECTIONS[key] = detect(image, board, **kwargs)
+        out = copy.deepcopy(_DETECTIONS[key])
+        out.path = None if kwargs.get("path") is None else str(kwargs["path"])
+        return out
+
+    return memo
+
+
 # ---- export: a small rendered flight, clean and dirty copies
 EXPORT_RIG = {"rgb_size": (800, 600), "thermal_size": (160, 128)}
 

@@ -21,6 +21,8 @@ from rgbt.detect import backends, detect_files
 from rgbt.intrinsics import save_camera
 from rgbt.synthetic import generate_dataset, load_ground_truth
 
+pytestmark = pytest.mark.usefixtures("shared_detections")  # the same flights, calibrated many ways
+
 N_PAIRS = 8
 
 

@@ -16,6 +16,8 @@ from rgbt.calibration import load_calibration
 from rgbt.cli import main
 from rgbt.synthetic import load_ground_truth, make_rig
 
+pytestmark = pytest.mark.usefixtures("shared_detections")  # the same flights, calibrated many ways
+
 
 # ------------------------------------------------------------------------------------------------ detect
 @pytest.fixture(scope="module")

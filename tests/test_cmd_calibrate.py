@@ -17,6 +17,8 @@ from rgbt.cli import build_parser, main
 from rgbt.detect import detect_file
 from rgbt.rig import error_stats, registration_errors
 
+pytestmark = pytest.mark.usefixtures("shared_detections")  # the same flights, calibrated many ways
+
 
 def far_scene_errors(flight_dir, cal, truth):
     """End to end on the facades: detected RGB corner → undistort → H → distort vs the *true* thermal pixel."""

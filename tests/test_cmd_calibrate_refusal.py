@@ -18,6 +18,8 @@ from rgbt.errors import CalibrationError, CalibrationQualityError
 from rgbt.intrinsics import load_camera
 from rgbt.intrinsics.quality import check_calibration_quality
 
+pytestmark = pytest.mark.usefixtures("shared_detections")  # the same flights, calibrated many ways
+
 
 @pytest.fixture
 def wrong_board(flight_dir, tmp_path):

@@ -18,6 +18,8 @@ from rgbt.pipeline import PrepOptions, PrepResult, prepare_calibration
 from rgbt.rig import format_summary
 from rgbt.sidecar import prep_evidence, save_calibration_split
 
+pytestmark = pytest.mark.usefixtures("shared_detections")  # the same flights, calibrated many ways
+
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "prepare_calibration.py"
 
 
