@@ -99,13 +99,18 @@ def memo_detect(detect: Callable) -> Callable:
     and pipeline tests that calibrate the same rendered flights with different options.
     """
     import copy
+    import inspect
     import json
+
+    signature = inspect.signature(detect)
 
     def memo(image: np.ndarray, board: Board, **kwargs):
         if kwargs.get("debug_dir") is not None:
             return detect(image, board, **kwargs)
         arr = np.ascontiguousarray(image)
-        opts = {k: str(v) for k, v in kwargs.items() if k != "path"}
+        bound = signature.bind(image, board, **kwargs)
+        bound.apply_defaults()  # an option given at its default value is the same call as one left out
+        opts = {k: str(v) for k, v in bound.arguments.items() if k not in ("image", "board", "path")}
         key = (hashlib.blake2b(arr.data, digest_size=16).hexdigest(), arr.shape, arr.dtype.str,
                json.dumps(board.to_dict(), sort_keys=True, default=str), tuple(sorted(opts.items())))
         if key not in _DETECTIONS:

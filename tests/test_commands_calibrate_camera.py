@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 from helpers import FOCAL_TOL, copy_views
 
 from rgbt.calibration import CameraModel
 from rgbt.cli import main
 from rgbt.intrinsics import load_camera
+
+pytestmark = pytest.mark.usefixtures("shared_detections")  # the same flights, detected in several tests
 
 
 def test_cli_calibrates_a_folder_and_skips_a_bad_image(flight_dir, flight_truth, tmp_path, capsys):

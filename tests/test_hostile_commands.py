@@ -13,6 +13,8 @@ from rgbt.cli import main
 from rgbt.dataset import RGBTDataset
 from rgbt.errors import ImageReadError
 
+pytestmark = pytest.mark.usefixtures("shared_detections")  # the same flights, detected in several tests
+
 
 def _bad_files(folder, stem: str) -> list:
     """A 312-byte PNG claiming 60000x60000, a JPEG whose header claims 30000x22500, a truncated PNG."""

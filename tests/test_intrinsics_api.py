@@ -11,6 +11,8 @@ from rgbt.calibration import CameraModel
 from rgbt.detect import detect_files
 from rgbt.intrinsics import calibrate_camera
 
+pytestmark = pytest.mark.usefixtures("shared_detections")  # the same flights, detected in several tests
+
 
 @pytest.fixture(scope="module")
 def flight_detections(flight_dir):

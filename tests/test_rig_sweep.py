@@ -5,12 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from rgbt.board import load_board
 from rgbt.detect import detect, detect_file
 from rgbt.pairing import pair_images
 from rgbt.rig.correspondences import pair_points
 from rgbt.rig.sweep import PAPER_SWEEP_SCALES, format_sweep, resize_sweep
+
+pytestmark = pytest.mark.usefixtures("shared_detections")  # the same flights, detected in several tests
 
 
 def test_paper_sweep_scales():
