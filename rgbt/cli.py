@@ -11,27 +11,36 @@ from rgbt import __version__
 from rgbt import commands as _commands
 from rgbt.errors import RgbtError, UserError
 
-__all__ = ["UserError", "build_parser", "main"]
+__all__ = ["UserError", "build_parser", "command_names", "main"]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``rgbt`` parser with every subcommand of ``rgbt.commands`` registered."""
+def command_names() -> list[str]:
+    """Every subcommand's name (``rgbt/commands/<name>.py`` registers ``<name>`` with ``_`` as ``-``), sorted."""
+    return sorted(m.name.replace("_", "-") for m in pkgutil.iter_modules(_commands.__path__)
+                  if not m.name.startswith("_"))
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``rgbt`` parser with every subcommand of ``rgbt.commands`` registered (``only``: just that one)."""
     parser = argparse.ArgumentParser(
         prog="rgbt",
         description="Calibrate an RGB + thermal camera rig from AprilTag boards and serve registered RGBT tensors.",
     )
     parser.add_argument("--version", action="version", version=f"rgbt {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for mod in sorted(pkgutil.iter_modules(_commands.__path__), key=lambda m: m.name):
-        if mod.name.startswith("_"):
-            continue
-        importlib.import_module(f"rgbt.commands.{mod.name}").register(sub)
+    for name in command_names():
+        if only is None or name == only:
+            importlib.import_module(f"rgbt.commands.{name.replace('-', '_')}").register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the ``rgbt`` command; returns the exit code (2 for a named rgbt error, printed as one line)."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # Only the named command's module is imported (``rgbt calibrate`` does not load torch for ``rgbt export``);
+    # ``rgbt --help``, no command or an unknown one get the whole parser (its list and its error message).
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(first if first in command_names() else None)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
