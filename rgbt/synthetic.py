@@ -356,14 +356,15 @@ class SyntheticRig:
         plate = np.array([0.80, 0.81, 0.83])
         ink = np.array([0.08, 0.08, 0.09])
         light = 0.85 + 0.3 * smooth_noise((h, w), rng, 2, 1.0)
-        # one channel at a time: (bg or board colour) * light, the same float64 operations as on (H, W, 3)
-        shaded = np.empty((h, w, 3), np.float64)
+        # one channel at a time: (bg or board colour) * light, the same float64 operations as on (H, W, 3); without
+        # supersampling each channel is rounded to float32 as it is stored (as .astype(np.float32) would)
+        ss = self.supersample["rgb"]
+        shaded = np.empty((h, w, 3), np.float32 if ss == 1 else np.float64)
         for c in range(3):
             ch = np.where(inside, ink[c] + (plate[c] - ink[c]) * alb, pattern * colour[c] + offset)
             ch *= light
             shaded[..., c] = ch
-        img = block_mean(shaded, self.supersample["rgb"])
-        img = blur(img.astype(np.float32), self.blur_px["rgb"])
+        img = blur(block_mean(shaded, ss).astype(np.float32, copy=False), self.blur_px["rgb"])
         noise = rng.normal(0, 2.0, img.shape)
         noise += img * 255
         return np.clip(noise, 0, 255, out=noise).astype(np.uint8)
@@ -424,13 +425,32 @@ def _in_view(cam: CameraModel, Xc: np.ndarray, R_c: np.ndarray, border_px: float
 def _bricks(qx: np.ndarray, qy: np.ndarray, scale: float) -> np.ndarray:
     """A cladding-panel wall in [0, 1] from plane coordinates (metres): smooth panels, soft joints."""
     bh = scale * 0.5
-    row = np.floor(qy / bh)
-    u = qx / scale + 0.5 * (row % 2)
-    fu, fv = u - np.floor(u), qy / bh - row
-    # Soft joints (no sub-pixel lines that would alias at 20-50 m).
-    joint = np.exp(-(np.minimum(fu, 1 - fu) / 0.04) ** 2) + np.exp(-(np.minimum(fv, 1 - fv) / 0.06) ** 2)
-    shade = 0.7 + 0.3 * np.sin(np.floor(u) * 12.9898 + row * 78.233) ** 2
-    return np.clip(shade - 0.5 * joint, 0.0, 1.0)
+    qv = qy / bh
+    row = np.floor(qv)
+    u = qx / scale
+    u += 0.5 * (row % 2)
+    cell = np.floor(u)
+    fu, fv = u - cell, np.subtract(qv, row, out=qv)
+
+    def joint(f: np.ndarray, width: float) -> np.ndarray:  # exp(-(min(f, 1 - f) / width) ** 2), in place
+        g = np.minimum(f, 1 - f)
+        g /= width
+        g **= 2
+        np.negative(g, out=g)
+        return np.exp(g, out=g)
+
+    # Soft joints (no sub-pixel lines that would alias at 20-50 m); the plain expressions' operations, in place.
+    j = joint(fu, 0.04)
+    j += joint(fv, 0.06)
+    cell *= 12.9898
+    cell += row * 78.233
+    shade = np.sin(cell, out=cell)
+    shade **= 2
+    shade *= 0.3
+    shade += 0.7
+    j *= 0.5
+    shade -= j
+    return np.clip(shade, 0.0, 1.0, out=shade)
 
 
 def _random_camera(rng: np.random.Generator, size: tuple[int, int], focal: tuple[float, float], aspect: float,
