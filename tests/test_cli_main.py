@@ -50,13 +50,13 @@ def test_help_and_unknown_commands_get_the_whole_parser(capsys):
     assert e.value.code == 2 and "invalid choice: 'calibrat'" in capsys.readouterr().err
 
 
-def test_a_light_command_does_not_import_torch():
-    """``rgbt calibrate --help`` in a fresh interpreter: the calibrate command's module only (no torch, no kornia);
-    ``rgbt --help`` loads every command (some need torch)."""
+@pytest.mark.parametrize("argv", [["calibrate", "--help"], ["report", "--help"], ["verify", "--help"], ["--help"]])
+def test_light_commands_do_not_import_torch(argv):
+    """In a fresh interpreter: ``rgbt calibrate``, ``report`` and ``verify`` load neither torch nor kornia (the
+    export package imports its torch-using modules on first use); ``rgbt --help`` loads every command, some of
+    which need torch."""
     code = ("import sys\nfrom rgbt.cli import main\ntry:\n    main({argv!r})\nexcept SystemExit:\n    pass\n"
             "print('torch' in sys.modules, 'kornia' in sys.modules)")
-    light = subprocess.run([sys.executable, "-c", code.format(argv=["calibrate", "--help"])], capture_output=True,
-                           text=True, check=True).stdout.split()[-2:]
-    whole = subprocess.run([sys.executable, "-c", code.format(argv=["--help"])], capture_output=True, text=True,
-                           check=True).stdout.split()[-2:]
-    assert light == ["False", "False"] and whole == ["True", "True"]
+    out = subprocess.run([sys.executable, "-c", code.format(argv=argv)], capture_output=True, text=True,
+                         check=True).stdout.split()[-2:]
+    assert out == (["True", "True"] if argv == ["--help"] else ["False", "False"]), (argv, out)

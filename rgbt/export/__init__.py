@@ -52,19 +52,60 @@ registration score and residual shift (``score``, ``shift_px``), leave out the s
 rows of stage ``"score"``, exit code 3) and draw ``OUT/scores.png``.
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from rgbt.errors import ExportError
-from rgbt.export.distributed import ENGINES
-from rgbt.export.encode import FORMAT_VERSION, IMAGE_DTYPES
-from rgbt.export.inputs import dataset_for_export
-from rgbt.export.layouts import LAYOUTS, LayoutResult, assign_splits, export_layout, parse_split
-from rgbt.export.manifest import read_export_manifest, read_manifest, write_manifest
-from rgbt.export.plan import EXPORT_SCHEMA, shards_of_job
-from rgbt.export.reader import decode_sample, iter_shards, load_shard, shard_paths
-from rgbt.export.run import ExportResult, export_dataset
-from rgbt.export.scores import plot_scores, score_summary
-from rgbt.export.training import shard_pipeline, shard_urls, to_training_sample
-from rgbt.export.urls import local_path
-from rgbt.export.verify import VerifyResult, verify_export
+
+if TYPE_CHECKING:  # static tools see every name
+    from rgbt.export.distributed import ENGINES
+    from rgbt.export.encode import FORMAT_VERSION, IMAGE_DTYPES
+    from rgbt.export.inputs import dataset_for_export
+    from rgbt.export.layouts import LAYOUTS, LayoutResult, assign_splits, export_layout, parse_split
+    from rgbt.export.manifest import read_export_manifest, read_manifest, write_manifest
+    from rgbt.export.plan import EXPORT_SCHEMA, shards_of_job
+    from rgbt.export.reader import decode_sample, iter_shards, load_shard, shard_paths
+    from rgbt.export.run import ExportResult, export_dataset
+    from rgbt.export.scores import plot_scores, score_summary
+    from rgbt.export.training import shard_pipeline, shard_urls, to_training_sample
+    from rgbt.export.urls import local_path
+    from rgbt.export.verify import VerifyResult, verify_export
+
+# Names -> the submodule that defines them, imported on first use (PEP 562): reading a manifest or verifying a
+# folder (``rgbt report``, ``rgbt verify``) does not load torch, which encoding and reading samples need.
+_LAZY = {
+    "ENGINES": "rgbt.export.distributed",
+    "FORMAT_VERSION": "rgbt.export.encode",
+    "IMAGE_DTYPES": "rgbt.export.encode",
+    "dataset_for_export": "rgbt.export.inputs",
+    "LAYOUTS": "rgbt.export.layouts",
+    "LayoutResult": "rgbt.export.layouts",
+    "assign_splits": "rgbt.export.layouts",
+    "export_layout": "rgbt.export.layouts",
+    "parse_split": "rgbt.export.layouts",
+    "read_export_manifest": "rgbt.export.manifest",
+    "read_manifest": "rgbt.export.manifest",
+    "write_manifest": "rgbt.export.manifest",
+    "EXPORT_SCHEMA": "rgbt.export.plan",
+    "shards_of_job": "rgbt.export.plan",
+    "decode_sample": "rgbt.export.reader",
+    "iter_shards": "rgbt.export.reader",
+    "load_shard": "rgbt.export.reader",
+    "shard_paths": "rgbt.export.reader",
+    "ExportResult": "rgbt.export.run",
+    "export_dataset": "rgbt.export.run",
+    "plot_scores": "rgbt.export.scores",
+    "score_summary": "rgbt.export.scores",
+    "shard_pipeline": "rgbt.export.training",
+    "shard_urls": "rgbt.export.training",
+    "to_training_sample": "rgbt.export.training",
+    "local_path": "rgbt.export.urls",
+    "VerifyResult": "rgbt.export.verify",
+    "verify_export": "rgbt.export.verify",
+}
+
 
 __all__ = [
     "EXPORT_SCHEMA",
@@ -97,3 +138,15 @@ __all__ = [
     "plot_scores",
     "score_summary",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
