@@ -179,17 +179,17 @@ else:
 # --- speed/coverage (issue 13): the slowest modules first, so that with two xdist workers (--dist loadscope,
 # --no-loadscope-reorder: modules are handed out in this order) the long ones do not start last. CPU seconds
 # measured on the 2-core machine (whole module, fixtures included); every other module keeps its place after them.
-SLOW_MODULES = ("test_readme.py",                  # 177 s CPU (xdist worker, with coverage; session 4)
-                "test_cmd_calibrate_refusal.py",   # 120 s (builds flight_dir and flight_a for both workers)
-                "test_realdata.py",                # 77 s, with the two grouped with it (SCOPE_GROUPS) 111 s;
-                "test_realdata_chessboard_sb.py",  # 28 s   skipped without ../shared/realdata
-                "test_realdata_verdict.py",        # 6 s
-                "test_cmd_calibrate.py",           # 51 s (builds flight_b)
-                "test_export_ray_cluster.py",      # 6 s CPU here, but ~40 s of wall for the Ray nodes
-                "test_cli_command_options.py",     # 33 s
-                "test_detect_points_saddle.py",    # 32 s
-                "test_cli_calibrate_options.py",   # 29 s
-                "test_dataset.py")                 # 27 s
+SLOW_MODULES = ("test_readme.py",                  # 99-111 s CPU (xdist worker, with coverage; session 5)
+                "test_cmd_calibrate_refusal.py",   # 70-78 s (builds flight_dir and flight_a for both workers)
+                "test_realdata.py",                # 78 s, with the two grouped with it (SCOPE_GROUPS) 107 s;
+                "test_realdata_chessboard_sb.py",  # 25 s   skipped without ../shared/realdata
+                "test_realdata_verdict.py",        # 4 s
+                "test_cmd_calibrate.py",           # 32-34 s (builds flight_b)
+                "test_export_ray_cluster.py",      # 6 s CPU here, but ~25 s of wall for the Ray nodes
+                "test_cli_command_options.py",     # 19-28 s
+                "test_detect_points_saddle.py",    # 20 s
+                "test_cli_calibrate_options.py",   # 23-29 s
+                "test_dataset.py")                 # 24-30 s
 
 
 # Modules that run on one worker, one after the other (xdist's loadscope hands out these groups as one unit): the
