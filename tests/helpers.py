@@ -111,7 +111,8 @@ def memo_detect(detect: Callable) -> Callable:
         bound = signature.bind(image, board, **kwargs)
         bound.apply_defaults()  # an option given at its default value is the same call as one left out
         opts = {k: str(v) for k, v in bound.arguments.items() if k not in ("image", "board", "path")}
-        key = (hashlib.blake2b(arr.data, digest_size=16).hexdigest(), arr.shape, arr.dtype.str,
+        key = (f"{detect.__module__}.{detect.__qualname__}",  # a stand-in some test put there is another function
+               hashlib.blake2b(arr.data, digest_size=16).hexdigest(), arr.shape, arr.dtype.str,
                json.dumps(board.to_dict(), sort_keys=True, default=str), tuple(sorted(opts.items())))
         if key not in _DETECTIONS:
             _DETECTIONS[key] = detect(image, board, **kwargs)
