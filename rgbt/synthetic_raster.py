@@ -7,23 +7,36 @@ sit at integer coordinates (OpenCV's convention); sub-sample k of pixel i at ``i
 from __future__ import annotations
 
 import functools
+from collections import OrderedDict
 
 import cv2
 import numpy as np
 
 from rgbt.calibration import CameraModel
 
+_RAYS: OrderedDict[tuple, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+RAY_CACHE_BYTES = 512 * 2**20  # the rays kept for later rigs (most recently used first), at most this much
+
 
 def subsample_rays(cam: CameraModel, ss: int) -> tuple[np.ndarray, np.ndarray]:
     """Normalized undistorted rays ``x, y`` of every sub-sample of ``cam``: two read-only (H*ss, W*ss) float64
-    arrays. The last 4 cameras' are cached (by model, size, K and distortion), so rigs of one seed share them."""
-    return _rays_of(cam.model, cam.image_size, cam.K.tobytes(), cam.dist_coeffs.tobytes(), ss)
+    arrays. Kept for later calls (by model, size, K and distortion) up to ``RAY_CACHE_BYTES`` in all, so rigs of
+    one seed share them; larger sensors' rays (8000x6000: 768 MB) are computed each time."""
+    key = (cam.model, cam.image_size, cam.K.tobytes(), cam.dist_coeffs.tobytes(), ss)
+    if key in _RAYS:
+        _RAYS.move_to_end(key)
+        return _RAYS[key]
+    rays = _rays_of(cam, ss)
+    size = rays[0].nbytes + rays[1].nbytes
+    if size <= RAY_CACHE_BYTES:
+        while _RAYS and size + sum(x.nbytes + y.nbytes for x, y in _RAYS.values()) > RAY_CACHE_BYTES:
+            _RAYS.popitem(last=False)
+        _RAYS[key] = rays
+    return rays
 
 
-@functools.lru_cache(maxsize=4)
-def _rays_of(model: str, size: tuple[int, int], K: bytes, dist: bytes, ss: int) -> tuple[np.ndarray, np.ndarray]:
-    cam = CameraModel(size, np.frombuffer(K).reshape(3, 3), np.frombuffer(dist), model)
-    w, h = size
+def _rays_of(cam: CameraModel, ss: int) -> tuple[np.ndarray, np.ndarray]:
+    w, h = cam.image_size
     us = (np.arange(w * ss, dtype=np.float64) + 0.5) / ss - 0.5
     vs = (np.arange(h * ss, dtype=np.float64) + 0.5) / ss - 0.5
     uu, vv = np.meshgrid(us, vs)

@@ -115,3 +115,34 @@ def test_bad_ground_truth_files_are_named(tmp_path):
     p.write_text(json.dumps({"schema": "rgbt.synthetic-truth/1", "images": [{"ids": [1]}]}))
     with pytest.raises(DatasetError, match="truth.json: malformed synthetic ground truth"):
         load_ground_truth(p)
+
+
+def test_subsample_rays_are_opencvs_shared_read_only_and_bounded(monkeypatch):
+    """``synthetic_raster.subsample_rays``: sub-sample (k, l) of pixel (i, j) at (i + (k + 0.5) / ss - 0.5, ...)
+    undistorted by OpenCV; one read-only array pair per camera, shared by rigs of one seed; at most
+    ``RAY_CACHE_BYTES`` kept (a camera over the budget is computed, not kept)."""
+    import cv2
+
+    import rgbt.synthetic_raster as raster
+
+    monkeypatch.setattr(raster, "_RAYS", type(raster._RAYS)())
+    a, b = make_rig(seed=3, rgb_size=(64, 48), thermal_size=(40, 32)), make_rig(seed=3, rgb_size=(64, 48),
+                                                                               thermal_size=(40, 32))
+    x, y = raster.subsample_rays(a.thermal, 3)
+    assert x.shape == y.shape == (96, 120) and not x.flags.writeable and not y.flags.writeable
+    uv = np.array([[0, 0], [5, 7], [119, 95]], float)  # sub-sample indices (column, row)
+    px = (uv + 0.5) / 3 - 0.5
+    ref = cv2.undistortPoints(px.reshape(-1, 1, 2), a.thermal.K, a.thermal.dist_coeffs,
+                              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)).reshape(-1, 2)
+    got = np.stack([x[uv[:, 1].astype(int), uv[:, 0].astype(int)], y[uv[:, 1].astype(int), uv[:, 0].astype(int)]], 1)
+    assert np.abs(got - ref).max() < 1e-9
+    assert raster.subsample_rays(b.thermal, 3)[0] is x  # another rig of the same seed: the same arrays
+    budget = 2 * x.nbytes + 2 * 64 * 48 * 8  # the thermal pair (2 x 92 kB) and the RGB pair at ss=1 (2 x 25 kB)
+    monkeypatch.setattr(raster, "RAY_CACHE_BYTES", budget)
+    raster.subsample_rays(a.rgb, 1)
+    assert len(raster._RAYS) == 2
+    big = raster.subsample_rays(a.rgb, 4)  # 256x192 (786 kB): over the budget, computed, not kept, nothing evicted
+    assert big[0].shape == (192, 256) and len(raster._RAYS) == 2
+    raster.subsample_rays(a.rgb, 2)  # 128x96 (197 kB): the oldest pairs make room, the newest is kept
+    assert [(k[1], k[-1]) for k in raster._RAYS] == [((64, 48), 2)]
+    assert sum(p[0].nbytes + p[1].nbytes for p in raster._RAYS.values()) <= budget
