@@ -27,6 +27,11 @@ WORKER_THREADS = {"OMP_NUM_THREADS": "1", "OPENCV_FOR_THREADS_NUM": "1"}
 
 
 def pytest_configure(config):
+    # the DataLoader tests' forkserver (helpers.WORKER_START) imports these once, before its first worker
+    import multiprocessing
+
+    multiprocessing.set_forkserver_preload(["torch", "kornia", "cv2", "rgbt.dataset", "rgbt.transforms",
+                                            "rgbt.export", "helpers"])
     if os.environ.get("PYTEST_XDIST_WORKER"):
         return  # a worker: the controller set its environment before starting it
     env = dict(WORKER_ENV)

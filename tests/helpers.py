@@ -86,6 +86,13 @@ def built_once(tmp_path_factory, name: str, build: Callable[[Path], object]) -> 
     return out
 
 
+# ---- DataLoader workers in tests: OpenCV (and torch) already ran in the test process, and a forked worker can hang
+# on their thread pools' locks (docs/DEVNOTES.md). "forkserver" starts workers from a clean server process that
+# never ran them, like "spawn", but the server has imported torch and rgbt once (tests/conftest.py preloads them),
+# so a worker starts in milliseconds instead of importing torch again (~2 s of CPU each).
+WORKER_START = "forkserver"
+
+
 # ---- speed: detections shared between tests that detect the same image the same way
 _DETECTIONS: dict[tuple, object] = {}
 

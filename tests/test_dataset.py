@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from helpers import WORKER_START
 from torch.utils.data import DataLoader, DistributedSampler
 
 from rgbt.calibration import save_calibration
@@ -293,8 +294,8 @@ def test_pickles_small_and_workers_match(folder):
     ds[0]  # build this process's grids: they must not travel to workers
     assert len(pickle.dumps(ds)) < 20_000
     ref = [ds[i] for i in range(len(ds))]
-    # spawn: OpenCV ran in this process first, and a forked worker can hang on its thread pool's locks
-    loader = DataLoader(ds, batch_size=2, num_workers=2, timeout=120, multiprocessing_context="spawn")
+    # not fork: OpenCV ran in this process first (helpers.WORKER_START)
+    loader = DataLoader(ds, batch_size=2, num_workers=2, timeout=120, multiprocessing_context=WORKER_START)
     got = list(loader)
     assert len(got) == 2
     for b, batch in enumerate(got):
@@ -341,7 +342,7 @@ def test_worker_memory_stays_flat(folder):
     s = ds[0]
     sample_bytes = sum(s[k].numel() * s[k].element_size() for k in ("image", "valid", "mask"))
     loader = DataLoader(ds, batch_size=4, num_workers=2, persistent_workers=True, timeout=120,
-                        multiprocessing_context="spawn")  # see test_pickles_small_and_workers_match
+                        multiprocessing_context=WORKER_START)  # see test_pickles_small_and_workers_match
     it = iter(loader)
     t0 = time.perf_counter()
     for _ in range(20):

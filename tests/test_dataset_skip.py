@@ -11,7 +11,7 @@ from pathlib import Path
 import kornia.augmentation as K
 import pytest
 import torch
-from helpers import export_data
+from helpers import WORKER_START, export_data
 from torch.utils.data import DataLoader
 
 from rgbt.dataset import RGBTDataset
@@ -98,9 +98,9 @@ def test_replacement_keeps_the_requested_index_for_augmentation_seeds(pairs, cal
 def test_skipped_files_are_listed_after_an_epoch_with_workers(pairs, cal, ref, tmp_path, workers):
     log = tmp_path / "skips"
     ds = RGBTDataset(pairs, cal, distance_m=30.0, on_error="skip", skip_log_dir=log if workers else None)
-    # spawn: OpenCV ran in this process (forked workers can hang on its thread pool's locks)
+    # not fork: OpenCV ran in this process (helpers.WORKER_START)
     loader = DataLoader(ds, batch_size=2, num_workers=workers, timeout=300 if workers else 0,
-                        multiprocessing_context="spawn" if workers else None)
+                        multiprocessing_context=WORKER_START if workers else None)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         batches = list(loader)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from helpers import export_source
+from helpers import WORKER_START, export_source
 
 from rgbt.dataset import RGBTDataset
 from rgbt.export import export_dataset, shard_pipeline, shard_urls
@@ -79,7 +79,7 @@ def test_resampled_epochs_have_the_asked_length_and_repeat_with_the_seed(shards)
 def test_the_same_training_loop_runs_on_the_dataset_and_on_shards(masked, shards):
     on_dataset = _train_steps(torch.utils.data.DataLoader(masked, batch_size=2))
     pipe = shard_pipeline(shards, shuffle=0, split_by_worker=True)
-    loader = torch.utils.data.DataLoader(pipe, batch_size=2, num_workers=2, multiprocessing_context="spawn")
+    loader = torch.utils.data.DataLoader(pipe, batch_size=2, num_workers=2, multiprocessing_context=WORKER_START)
     on_shards = _train_steps(loader)
     assert len(on_dataset) == len(on_shards) == 3 and all(torch.isfinite(torch.tensor(on_shards)))
     assert abs(on_dataset[0] - sorted(on_shards)[0]) < 1.0  # the same kind of data: losses of one scale

@@ -6,6 +6,7 @@ import kornia.augmentation as K
 import numpy as np
 import pytest
 import torch
+from helpers import WORKER_START
 
 from rgbt.transforms import (
     ChannelStats,
@@ -350,9 +351,9 @@ def test_as_dataset_transforms_with_workers(small_dataset_dir):
     assert s["image"].shape == p["image"].shape == (4, 128, 160)
     assert set(s["mask"].unique().tolist()) <= set(p["mask"].unique().tolist()) | {255}
     serial = [ds[i] for i in range(3)]
-    # spawn: OpenCV ran in this process first, and a forked worker can hang on its thread pool's locks
+    # not fork: OpenCV ran in this process first (helpers.WORKER_START)
     loader = torch.utils.data.DataLoader(ds, batch_size=None, num_workers=2, timeout=120,
-                                         multiprocessing_context="spawn")
+                                         multiprocessing_context=WORKER_START)
     for a, b in zip(serial, loader, strict=True):  # the same draw whatever process makes the sample
         assert torch.equal(a["image"], b["image"]) and torch.equal(a["mask"], b["mask"])
     # and on the batch after the loader (as on a GPU)
