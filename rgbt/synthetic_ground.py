@@ -35,7 +35,7 @@ import numpy as np
 from rgbt.board.render import tag_cells
 from rgbt.io.xmp import dji_xmp_packet, jpeg_with_xmp, png_with_xmp
 from rgbt.synthetic import SyntheticRig
-from rgbt.synthetic_raster import block_mean
+from rgbt.synthetic_raster import block_mean, subsample_rays
 from rgbt.utils import bilinear
 
 __all__ = [
@@ -176,12 +176,8 @@ def _rays(cam: Any, ss: int) -> np.ndarray:
 
 
 def _compute_rays(cam: Any, ss: int) -> np.ndarray:
-    w, h = cam.image_size
-    us = (np.arange(w * ss) + 0.5) / ss - 0.5
-    vs = (np.arange(h * ss) + 0.5) / ss - 0.5
-    uu, vv = np.meshgrid(us, vs)
-    xy = cam.undistort_points(np.stack([uu.ravel(), vv.ravel()], 1), to_normalized=True).reshape(h * ss, w * ss, 2)
-    return np.concatenate([xy, np.ones_like(xy[..., :1])], axis=-1)
+    x, y = subsample_rays(cam, ss)
+    return np.stack([x, y, np.ones_like(x)], axis=-1)
 
 
 def _cast(planes: list[ScenePlane], cam: Any, ss: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

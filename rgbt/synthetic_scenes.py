@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from rgbt.board import Board
 from rgbt.synthetic import SyntheticRig, facade_board, make_rig
-from rgbt.synthetic_raster import block_mean
+from rgbt.synthetic_raster import block_mean, subsample_rays
 
 __all__ = [
     "CLASS_COLOURS",
@@ -137,13 +137,7 @@ class TrainingScene:
 
 def _rays(rig: SyntheticRig, name: str, ss: int) -> np.ndarray:
     """Normalized rays of every sub-sample of camera ``name``, (h*ss, w*ss, 2) (OpenCV pixel centres)."""
-    cam = rig.camera(name)
-    w, h = cam.image_size
-    us = (np.arange(w * ss, dtype=np.float64) + 0.5) / ss - 0.5
-    vs = (np.arange(h * ss, dtype=np.float64) + 0.5) / ss - 0.5
-    uu, vv = np.meshgrid(us, vs)
-    return cam.undistort_points(np.stack([uu.ravel(), vv.ravel()], axis=1), to_normalized=True).reshape(
-        h * ss, w * ss, 2)
+    return np.stack(subsample_rays(rig.camera(name), ss), axis=-1)
 
 
 class SceneRenderer:
