@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ from tqdm import tqdm
 from rgbt.board import Board, pattern_valid_keys
 from rgbt.calibration import CameraModel, Extrinsics, Homography, RigCalibration, homography_from_extrinsics
 from rgbt.errors import DatasetError
-from rgbt.synthetic_raster import block_mean, blur, smooth_noise, subsample_rays, vignetting
+from rgbt.synthetic_raster import block_mean, blur, bricks, smooth_noise, subsample_rays, vignetting
 from rgbt.utils import read_json_file
 
 __all__ = [
@@ -40,6 +41,7 @@ __all__ = [
 ]
 
 GROUND_TRUTH_SCHEMA = "rgbt.synthetic-truth/1"
+RENDER_BAND_ROWS = 32  # sub-sample rows the shading works on at a time (SyntheticRig._rows)
 
 
 def rotation_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
@@ -206,11 +208,22 @@ class SyntheticRig:
         tex, margin = self._textures[key]
         return tex, margin, ppm
 
-    def _board_coords(self, name: str, R_c: np.ndarray, t_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Board-plane coordinates (metres) seen by every pixel and ray depth; (H, W) each."""
+    def _rows(self, name: str) -> list[slice]:
+        """Bands of sub-sample rows of camera ``name`` (whole pixels: multiples of its supersampling) the shading
+        works through one at a time: the temporaries of a band stay in the CPU's cache, and a render needs no
+        full-size scratch arrays (the values are those of the full-image expressions, element by element)."""
+        ss = self.supersample[name]
+        h = self.camera(name).image_size[1] * ss
+        step = max(1, RENDER_BAND_ROWS // ss) * ss
+        return [slice(r, min(r + step, h)) for r in range(0, h, step)]
+
+    def _board_coords(self, name: str, R_c: np.ndarray, t_c: np.ndarray,
+                      rows: slice = slice(None)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Board-plane coordinates (metres) seen by the sub-samples of ``rows`` and ray depth; (rows, W) each."""
         x, y = subsample_rays(self.camera(name), self.supersample[name])
+        x, y = x[rows], y[rows]
         r3 = R_c[:, 2]
-        # in place, in the order of the plain expressions (bit-identical; these arrays are the render's bulk)
+        # in place, in the order of the plain expressions
         denom = r3[0] * x
         denom += r3[1] * y
         denom += r3[2]
@@ -227,14 +240,16 @@ class SyntheticRig:
 
         return plane(0), plane(1), s
 
-    def _albedo(self, board: Board, name: str, R_c: np.ndarray, t_c: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Board albedo (1 = plate, 0 = tag ink) per pixel, the plate mask, and board coordinates."""
+    def _albedo(self, board: Board, name: str, R_c: np.ndarray,
+                t_c: np.ndarray) -> Callable[[slice], tuple[np.ndarray, ...]]:
+        """For a band of sub-sample rows: the board albedo (1 = plate, 0 = tag ink), the plate mask and the board
+        coordinates of its sub-samples, (rows, W) each."""
         cam = self.camera(name)
-        qx, qy, s = self._board_coords(name, R_c, t_c)
         centre = np.array([*np.asarray(board.size_m) / 2, 0.0])
         depth = float(np.linalg.norm(R_c @ centre + t_c))
         footprint = depth / (cam.K[0, 0] * self.supersample[name])  # metres per sub-sample at the centre
         tex, margin, ppm = self._texture(board, 1.5 / footprint)
+        w_m, h_m = board.size_m
 
         def texel(q: np.ndarray) -> np.ndarray:  # ((q + margin) * ppm - 0.5) as float32, one temporary
             m = q + margin
@@ -242,15 +257,18 @@ class SyntheticRig:
             m -= 0.5
             return m.astype(np.float32)
 
-        mx, my = texel(qx), texel(qy)
-        w_m, h_m = board.size_m
-        inside = s > 0
-        inside &= qx > -margin
-        inside &= qx < w_m + margin
-        inside &= qy > -margin
-        inside &= qy < h_m + margin
-        alb = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
-        return alb, inside, qx, qy
+        def band(rows: slice) -> tuple[np.ndarray, ...]:
+            qx, qy, s = self._board_coords(name, R_c, t_c, rows)
+            mx, my = texel(qx), texel(qy)
+            inside = s > 0
+            inside &= qx > -margin
+            inside &= qx < w_m + margin
+            inside &= qy > -margin
+            inside &= qy < h_m + margin
+            alb = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
+            return alb, inside, qx, qy
+
+        return band
 
     def _true_points(self, board: Board, name: str, R_c: np.ndarray, t_c: np.ndarray,
                      border_px: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
@@ -347,46 +365,57 @@ class SyntheticRig:
 
     # -------------------------------------------------------------------------------- shading
     def _shade_rgb(self, board: Board, R_c, t_c, rng, kind) -> np.ndarray:
-        alb, inside, qx, qy = self._albedo(board, "rgb", R_c, t_c)
-        h, w = alb.shape
+        albedo = self._albedo(board, "rgb", R_c, t_c)
+        ss = self.supersample["rgb"]
+        w, h = (n * ss for n in self.rgb.image_size)
         if kind == "facade":
-            pattern, colour, offset = _bricks(qx, qy, scale=1.5), np.array([0.55, 0.32, 0.25]), 0.15
+            pattern, colour, offset = None, np.array([0.55, 0.32, 0.25]), 0.15  # bricks, band by band
         else:
             pattern, colour, offset = smooth_noise((h, w), rng, 6, 0.25), np.array([0.8, 0.75, 0.7]), 0.35
         plate = np.array([0.80, 0.81, 0.83])
         ink = np.array([0.08, 0.08, 0.09])
         light = 0.85 + 0.3 * smooth_noise((h, w), rng, 2, 1.0)
-        # one channel at a time: (bg or board colour) * light, the same float64 operations as on (H, W, 3); without
-        # supersampling each channel is rounded to float32 as it is stored (as .astype(np.float32) would)
-        ss = self.supersample["rgb"]
-        shaded = np.empty((h, w, 3), np.float32 if ss == 1 else np.float64)
-        for c in range(3):
-            ch = np.where(inside, ink[c] + (plate[c] - ink[c]) * alb, pattern * colour[c] + offset)
-            ch *= light
-            shaded[..., c] = ch
-        img = blur(block_mean(shaded, ss).astype(np.float32, copy=False), self.blur_px["rgb"])
+        # one channel at a time: (bg or board colour) * light, the same float64 operations as on (H, W, 3); the
+        # block means of sub-samples (or, without supersampling, the values) rounded to float32 as stored
+        img = np.empty((h // ss, w // ss, 3), np.float32)
+        for rows in self._rows("rgb"):
+            alb, inside, qx, qy = albedo(rows)
+            pat = bricks(qx, qy, scale=1.5) if pattern is None else pattern[rows]
+            shaded = np.empty((*alb.shape, 3), np.float32 if ss == 1 else np.float64)
+            for c in range(3):
+                ch = np.where(inside, ink[c] + (plate[c] - ink[c]) * alb, pat * colour[c] + offset)
+                ch *= light[rows]
+                shaded[..., c] = ch
+            img[rows.start // ss:rows.stop // ss] = block_mean(shaded, ss)
+        img = blur(img, self.blur_px["rgb"])
         noise = rng.normal(0, 2.0, img.shape)
         noise += img * 255
         return np.clip(noise, 0, 255, out=noise).astype(np.uint8)
 
     def _shade_thermal(self, board: Board, R_c, t_c, rng, kind) -> np.ndarray:
-        alb, inside, qx, qy = self._albedo(board, "thermal", R_c, t_c)
-        h, w = alb.shape
+        albedo = self._albedo(board, "thermal", R_c, t_c)
+        ss = self.supersample["thermal"]
+        w, h = (n * ss for n in self.thermal.image_size)
         w_m, h_m = board.size_m
-        # Uneven board temperature: a smooth bump over the plate (board coordinates).
-        bump = np.exp(-(((qx - rng.uniform(0, w_m)) / w_m) ** 2 + ((qy - rng.uniform(0, h_m)) / h_m) ** 2) * 2.0)
-        vinyl = 0.72 + 0.12 * bump  # high emissivity: warm, bright
-        metal = 0.22 + 0.10 * bump  # low emissivity, reflects the cold sky: dark
-        if kind == "facade":
-            bg = 0.45 + 0.15 * _bricks(qx, qy, scale=1.5)
-        else:
-            bg = 0.50 + 0.12 * smooth_noise((h, w), rng, 4, 1.0)
-        plate_t, ink_t = (metal, vinyl) if self.thermal_ink == "hot" else (vinyl, metal)
-        temp = np.where(inside, plate_t + (ink_t - plate_t) * (1.0 - alb), bg)
-        vignetting_, gradient = vignetting(h, w)
-        temp *= vignetting_  # vignetting and a sensor gradient
-        temp += gradient
-        temp = block_mean(temp, self.supersample["thermal"])
+        # Uneven board temperature: a smooth bump over the plate (board coordinates), centred at random.
+        bump_x, bump_y = rng.uniform(0, w_m), rng.uniform(0, h_m)
+        bg_noise = None if kind == "facade" else smooth_noise((h, w), rng, 4, 1.0)
+        vignetting_, gradient = vignetting(h, w)  # vignetting and a sensor gradient
+        temp = np.empty((h // ss, w // ss))
+        for rows in self._rows("thermal"):
+            alb, inside, qx, qy = albedo(rows)
+            bump = np.exp(-(((qx - bump_x) / w_m) ** 2 + ((qy - bump_y) / h_m) ** 2) * 2.0)
+            vinyl = 0.72 + 0.12 * bump  # high emissivity: warm, bright
+            metal = 0.22 + 0.10 * bump  # low emissivity, reflects the cold sky: dark
+            if bg_noise is None:
+                bg = 0.45 + 0.15 * bricks(qx, qy, scale=1.5)
+            else:
+                bg = 0.50 + 0.12 * bg_noise[rows]
+            plate_t, ink_t = (metal, vinyl) if self.thermal_ink == "hot" else (vinyl, metal)
+            band = np.where(inside, plate_t + (ink_t - plate_t) * (1.0 - alb), bg)
+            band *= vignetting_[rows]
+            band += gradient[rows]
+            temp[rows.start // ss:rows.stop // ss] = block_mean(band, ss)
         temp = blur(temp.astype(np.float32), self.blur_px["thermal"])
         noise = rng.normal(0, 2.5, temp.shape)
         noise += temp * 255
@@ -420,37 +449,6 @@ def _in_view(cam: CameraModel, Xc: np.ndarray, R_c: np.ndarray, border_px: float
         return False
     back = cam.undistort_points(uv, to_normalized=True)
     return bool(np.all(np.linalg.norm(back - Xc[:, :2] / Xc[:, 2:3], axis=1) < 1e-6))
-
-
-def _bricks(qx: np.ndarray, qy: np.ndarray, scale: float) -> np.ndarray:
-    """A cladding-panel wall in [0, 1] from plane coordinates (metres): smooth panels, soft joints."""
-    bh = scale * 0.5
-    qv = qy / bh
-    row = np.floor(qv)
-    u = qx / scale
-    u += 0.5 * (row % 2)
-    cell = np.floor(u)
-    fu, fv = u - cell, np.subtract(qv, row, out=qv)
-
-    def joint(f: np.ndarray, width: float) -> np.ndarray:  # exp(-(min(f, 1 - f) / width) ** 2), in place
-        g = np.minimum(f, 1 - f)
-        g /= width
-        g **= 2
-        np.negative(g, out=g)
-        return np.exp(g, out=g)
-
-    # Soft joints (no sub-pixel lines that would alias at 20-50 m); the plain expressions' operations, in place.
-    j = joint(fu, 0.04)
-    j += joint(fv, 0.06)
-    cell *= 12.9898
-    cell += row * 78.233
-    shade = np.sin(cell, out=cell)
-    shade **= 2
-    shade *= 0.3
-    shade += 0.7
-    j *= 0.5
-    shade -= j
-    return np.clip(shade, 0.0, 1.0, out=shade)
 
 
 def _random_camera(rng: np.random.Generator, size: tuple[int, int], focal: tuple[float, float], aspect: float,

@@ -1,4 +1,5 @@
-"""Raster primitives of the synthetic renderers: sub-sample rays (cached), block means, blur, smooth noise.
+"""Raster primitives of the synthetic renderers: sub-sample rays (cached), block means, blur, smooth noise, a
+brick wall.
 
 Shared by :mod:`rgbt.synthetic`, :mod:`rgbt.synthetic_ground` and :mod:`rgbt.synthetic_scenes`. Pixel centres
 sit at integer coordinates (OpenCV's convention); sub-sample k of pixel i at ``i + (k + 0.5) / ss - 0.5``.
@@ -76,3 +77,34 @@ def smooth_noise(shape: tuple[int, int], rng: np.random.Generator, cells: int, a
     h, w = shape
     coarse = rng.uniform(-1, 1, (cells + 1, cells + 1)).astype(np.float32)
     return cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC) * amp
+
+
+def bricks(qx: np.ndarray, qy: np.ndarray, scale: float) -> np.ndarray:
+    """A cladding-panel wall in [0, 1] from plane coordinates (metres), (H, W) each: smooth panels, soft joints."""
+    bh = scale * 0.5
+    qv = qy / bh
+    row = np.floor(qv)
+    u = qx / scale
+    u += 0.5 * (row % 2)
+    cell = np.floor(u)
+    fu, fv = u - cell, np.subtract(qv, row, out=qv)
+
+    def joint(f: np.ndarray, width: float) -> np.ndarray:  # exp(-(min(f, 1 - f) / width) ** 2), in place
+        g = np.minimum(f, 1 - f)
+        g /= width
+        g **= 2
+        np.negative(g, out=g)
+        return np.exp(g, out=g)
+
+    # Soft joints (no sub-pixel lines that would alias at 20-50 m); the plain expressions' operations, in place.
+    j = joint(fu, 0.04)
+    j += joint(fv, 0.06)
+    cell *= 12.9898
+    cell += row * 78.233
+    shade = np.sin(cell, out=cell)
+    shade **= 2
+    shade *= 0.3
+    shade += 0.7
+    j *= 0.5
+    shade -= j
+    return np.clip(shade, 0.0, 1.0, out=shade)

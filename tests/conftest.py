@@ -4,12 +4,21 @@ from __future__ import annotations
 
 import io
 import os
+import sys
 from pathlib import Path
 
 import pytest
 
-from rgbt.calibration import load_calibration
-from rgbt.synthetic import generate_dataset, load_ground_truth, make_rig
+# --- speed (issue 13): bytecode written and reused, as Python does by default, even where the environment says
+# PYTHONDONTWRITEBYTECODE (this machine does): otherwise every xdist worker, the forkserver and each of the tests'
+# ~100 Python subprocesses (the CLI, scripts, the README's blocks) compile rgbt/ again from source (0.2-0.5 s of
+# CPU each). Set before the imports below, so the controller writes the first .pyc files before the workers start;
+# the files go to rgbt/__pycache__ and tests/__pycache__ (git-ignored), never to site-packages (pip compiled those).
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+
+from rgbt.calibration import load_calibration  # noqa: E402
+from rgbt.synthetic import generate_dataset, load_ground_truth, make_rig  # noqa: E402
 
 # --- speed (issue 13): the environment of the xdist workers and of the tests' subprocesses (they inherit the
 # controller's, set here before they start)

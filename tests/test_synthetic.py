@@ -146,3 +146,28 @@ def test_subsample_rays_are_opencvs_shared_read_only_and_bounded(monkeypatch):
     raster.subsample_rays(a.rgb, 2)  # 128x96 (197 kB): the oldest pairs make room, the newest is kept
     assert [(k[1], k[-1]) for k in raster._RAYS] == [((64, 48), 2)]
     assert sum(p[0].nbytes + p[1].nbytes for p in raster._RAYS.values()) <= budget
+
+
+@pytest.mark.parametrize("kind", ["board", "facade"])
+def test_rendering_band_by_band_is_rendering_the_whole_image(monkeypatch, kind):
+    """The shading works through bands of ``RENDER_BAND_ROWS`` sub-sample rows: the images are the same, byte for
+    byte, as with one band over the whole image (supersampled thermal, plain and supersampled RGB; band sizes that
+    are and are not multiples of the supersampling)."""
+    import rgbt.synthetic as synthetic
+
+    def render(rows: int, rgb_ss: int) -> tuple[np.ndarray, np.ndarray]:
+        monkeypatch.setattr(synthetic, "RENDER_BAND_ROWS", rows)
+        rig = make_rig(seed=2, rgb_size=(320, 240), thermal_size=(160, 128))
+        rig.supersample["rgb"] = rgb_ss
+        if kind == "board":
+            view = rig.render_board_view(rig.board_poses(1, seed=2)[0], 7)
+        else:
+            view = rig.render_facade_view(25.0, 7)
+        return view.rgb, view.thermal
+
+    for rgb_ss in (1, 2):
+        whole = render(10**6, rgb_ss)
+        assert whole[0].std() > 5 and whole[1].std() > 5  # something was drawn
+        for rows in (1, 7, 32):
+            banded = render(rows, rgb_ss)
+            assert np.array_equal(banded[0], whole[0]) and np.array_equal(banded[1], whole[1]), (rows, rgb_ss)

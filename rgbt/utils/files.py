@@ -142,6 +142,8 @@ def jsonable(x: Any) -> Any:
         return [jsonable(v) for v in x]
     if isinstance(x, np.generic):
         return jsonable(x.item())
+    if isinstance(x, np.ndarray) and (x.dtype.kind in "biu" or (x.dtype.kind == "f" and np.isfinite(x).all())):
+        return x.tolist()  # already JSON-safe numbers: no walk over every element
     if hasattr(x, "tolist") and callable(x.tolist):  # numpy arrays, torch tensors
         return jsonable(x.tolist())
     if isinstance(x, float):
