@@ -145,15 +145,25 @@ def flight_b(tmp_path_factory):
 
 
 # --- speed (issue 13): tests that calibrate the same rendered flights with different options share detections
+@pytest.fixture(scope="session")
+def detections_store(tmp_path_factory) -> Path:
+    """A folder of this test run common to its xdist workers (``helpers.built_once``'s): pickled detections."""
+    base = tmp_path_factory.getbasetemp()
+    store = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "shared-detections"
+    store.mkdir(exist_ok=True)
+    return store
+
+
 @pytest.fixture
-def shared_detections(monkeypatch):
-    """``rgbt.detect.files.detect`` (what every file detection goes through) remembered across this worker's tests
-    (``helpers.memo_detect``); opt-in per module with ``pytestmark = pytest.mark.usefixtures("shared_detections")``."""
+def shared_detections(monkeypatch, detections_store):
+    """``rgbt.detect.files.detect`` (what every file detection goes through) remembered across this run's tests,
+    in every worker (``helpers.memo_detect``); opt-in per module with
+    ``pytestmark = pytest.mark.usefixtures("shared_detections")``."""
     from helpers import memo_detect
 
     import rgbt.detect.files as files
 
-    monkeypatch.setattr(files, "detect", memo_detect(files.detect))
+    monkeypatch.setattr(files, "detect", memo_detect(files.detect, store=detections_store))
 
 
 # --- cli/flaky (issue 13): every test starts from the same global random state

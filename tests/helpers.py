@@ -97,17 +97,21 @@ WORKER_START = "forkserver"
 _DETECTIONS: dict[tuple, object] = {}
 
 
-def memo_detect(detect: Callable) -> Callable:
-    """``rgbt.detect.detect`` remembered for this worker process: the same image content (its bytes, shape and dtype,
-    wherever the file lies), board and options give a deep copy of the first result, with this call's ``path``.
+def memo_detect(detect: Callable, store: Path | None = None) -> Callable:
+    """``rgbt.detect.detect`` remembered: the same image content (its bytes, shape and dtype, wherever the file
+    lies), board and options give a deep copy of the first result, with this call's ``path``.
 
-    Detection is deterministic, so a hit returns exactly what the call would; a call with ``debug_dir`` (it
-    writes files) is always run. Only tests that ask for it (the ``shared_detections`` fixture) use it: the CLI
-    and pipeline tests that calibrate the same rendered flights with different options.
+    Results are kept in this process and, with ``store`` (a folder of this test run, common to its xdist workers),
+    pickled there for the other workers of the run (written whole under a temporary name, then renamed; two
+    workers that miss at once both detect and write the same result). Detection is deterministic, so a hit returns
+    exactly what the call would; a call with ``debug_dir`` (it writes files) is always run. Only tests that ask
+    for it (the ``shared_detections`` fixture) use it: the CLI and pipeline tests that calibrate the same rendered
+    flights with different options.
     """
     import copy
     import inspect
     import json
+    import pickle
 
     signature = inspect.signature(detect)
 
@@ -122,7 +126,16 @@ def memo_detect(detect: Callable) -> Callable:
                hashlib.blake2b(arr.data, digest_size=16).hexdigest(), arr.shape, arr.dtype.str,
                json.dumps(board.to_dict(), sort_keys=True, default=str), tuple(sorted(opts.items())))
         if key not in _DETECTIONS:
-            _DETECTIONS[key] = detect(image, board, **kwargs)
+            disk = None if store is None else store / (hashlib.blake2b(repr(key).encode(), digest_size=16).hexdigest()
+                                                       + ".pkl")
+            if disk is not None and disk.exists():
+                _DETECTIONS[key] = pickle.loads(disk.read_bytes())
+            else:
+                _DETECTIONS[key] = detect(image, board, **kwargs)
+                if disk is not None:
+                    tmp = disk.with_name(f"{disk.name}.{os.getpid()}.tmp")
+                    tmp.write_bytes(pickle.dumps(_DETECTIONS[key]))
+                    os.replace(tmp, disk)
         out = copy.deepcopy(_DETECTIONS[key])
         out.path = None if kwargs.get("path") is None else str(kwargs["path"])
         return out

@@ -71,3 +71,36 @@ def test_false_colour_thermal_file_is_read_through_its_palette(tmp_path):
         assert len(common) >= len(view.thermal_ids) - 1
         err = np.concatenate([det.corners[det.ids.tolist().index(i)] - truth[i] for i in common])
         assert np.sqrt((err ** 2).sum(axis=1).mean()) < 0.5
+
+
+def test_shared_detections_memo_is_the_detection_and_shared_through_its_folder(image_dir, tmp_path, monkeypatch):
+    """The tests' detection memo (``helpers.memo_detect``): a hit equals a fresh detection (this call's path), the
+    same pixels in another file hit, other options or another board miss, and a second process (an empty
+    in-process memo) reads the result its folder holds instead of detecting."""
+    import helpers
+
+    import rgbt.detect.files as files
+
+    import functools
+
+    calls, detect = [], files.detect
+
+    @functools.wraps(detect)  # its name and signature: the memo's key is the real detection's
+    def counted(image, board, **kw):
+        calls.append(kw.get("path"))
+        return detect(image, board, **kw)
+
+    monkeypatch.setattr(helpers, "_DETECTIONS", {})
+    store = tmp_path / "store"
+    store.mkdir()
+    monkeypatch.setattr(files, "detect", helpers.memo_detect(counted, store=store))
+    first = detect_file(image_dir / "thermal_1.png", BOARD)
+    (tmp_path / "copy.png").write_bytes((image_dir / "thermal_1.png").read_bytes())
+    again = detect_file(tmp_path / "copy.png", BOARD)
+    assert len(calls) == 1 and again.path.endswith("copy.png") and first.path.endswith("thermal_1.png")
+    assert np.array_equal(again.ids, first.ids) and np.array_equal(again.corners, first.corners)
+    detect_file(image_dir / "thermal_1.png", BOARD, refine="none")  # another option: detected
+    assert len(calls) == 2 and len(list(store.glob("*.pkl"))) == 2
+    monkeypatch.setattr(helpers, "_DETECTIONS", {})  # another worker of the run
+    third = detect_file(image_dir / "thermal_1.png", BOARD)
+    assert len(calls) == 2 and np.array_equal(third.corners, first.corners)

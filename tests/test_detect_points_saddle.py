@@ -51,24 +51,26 @@ def render(R: np.ndarray, t: np.ndarray, *, margin_m: float = 0.0, blur: float =
     The board's squares are bordered by ``margin_m`` of white, then ``background``; ``hot`` adds a warm
     blob off the board's centre (uneven heating: a strong intensity gradient across most corners).
     """
-    ss = 4
+    ss, band = 4, 16  # sub-samples per pixel side; pixel rows rendered at a time (small temporaries, same values)
     x = _rays(ss)
-    xx, yy = x[..., 0], x[..., 1]
     r3 = R[:, 2]
-    s = (r3 @ t) / (r3[0] * xx + r3[1] * yy + r3[2])
-    qx = R[0, 0] * s * xx + R[1, 0] * s * yy + R[2, 0] * s - R[:, 0] @ t
-    qy = R[0, 1] * s * xx + R[1, 1] * s * yy + R[2, 1] * s - R[:, 1] @ t
     sq = BOARD.square_size_m
     W, H = (BOARD.cols + 1) * sq, (BOARD.rows + 1) * sq
-    on_sq = (qx >= 0) & (qx < W) & (qy >= 0) & (qy < H)
-    on_board = (qx >= -margin_m) & (qx < W + margin_m) & (qy >= -margin_m) & (qy < H + margin_m) & (s > 0)
-    parity = (np.floor(qx / sq) + np.floor(qy / sq)) % 2 == 0
-    alb = np.where(on_sq & parity, black, white)
-    img = np.where(on_board, alb, background)
-    if hot:
-        img = img + hot * np.exp(-(((qx - 0.35 * W) / W) ** 2 + ((qy - 0.6 * H) / H) ** 2) * 2.5) * on_board
     w, h = CAM.image_size
-    img = img.reshape(h, ss, w, ss).mean((1, 3))
+    img = np.empty((h, w))
+    for r in range(0, h, band):
+        xx, yy = x[r * ss:(r + band) * ss, :, 0], x[r * ss:(r + band) * ss, :, 1]
+        s = (r3 @ t) / (r3[0] * xx + r3[1] * yy + r3[2])
+        qx = R[0, 0] * s * xx + R[1, 0] * s * yy + R[2, 0] * s - R[:, 0] @ t
+        qy = R[0, 1] * s * xx + R[1, 1] * s * yy + R[2, 1] * s - R[:, 1] @ t
+        on_sq = (qx >= 0) & (qx < W) & (qy >= 0) & (qy < H)
+        on_board = (qx >= -margin_m) & (qx < W + margin_m) & (qy >= -margin_m) & (qy < H + margin_m) & (s > 0)
+        parity = (np.floor(qx / sq) + np.floor(qy / sq)) % 2 == 0
+        alb = np.where(on_sq & parity, black, white)
+        sub = np.where(on_board, alb, background)
+        if hot:
+            sub = sub + hot * np.exp(-(((qx - 0.35 * W) / W) ** 2 + ((qy - 0.6 * H) / H) ** 2) * 2.5) * on_board
+        img[r:r + band] = sub.reshape(-1, ss, w, ss).mean((1, 3))
     if blur:
         img = cv2.GaussianBlur(img, (0, 0), blur)
     img = img * 255 + np.random.default_rng(seed).normal(0, noise, img.shape)

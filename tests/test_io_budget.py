@@ -229,8 +229,9 @@ def test_flat_png_helper_builds_genuine_pngs():
 @pytest.fixture(scope="module")
 def photo_12mp(tmp_path_factory) -> Path:
     """A 4000x3000 JPEG (12 MP)."""
-    yy, xx = np.mgrid[0:3000, 0:4000]
-    img = np.stack([(xx // 16) % 256, (yy // 12) % 256, ((xx + yy) // 28) % 256], axis=2).astype(np.uint8)
+    xx, yy = np.arange(4000, dtype=np.int32)[None, :], np.arange(3000, dtype=np.int32)[:, None]
+    img = np.empty((3000, 4000, 3), np.uint8)  # channels filled one at a time (no 12 MP int64 temporaries)
+    img[..., 0], img[..., 1], img[..., 2] = (xx // 16) % 256, (yy // 12) % 256, ((xx + yy) // 28) % 256
     p = tmp_path_factory.mktemp("photo") / "photo_4000x3000.jpg"
     p.write_bytes(jpeg_bytes(img, 85))
     return p
