@@ -84,8 +84,10 @@ def _binaries(gray: np.ndarray, dark: bool) -> list[np.ndarray]:
 def _ellipse_of(contour: np.ndarray, shape: tuple[int, int], min_area: float,
                 max_area: float) -> tuple[float, ...] | None:
     """(cx, cy, a, b, angle, area, residual) of a contour that looks like a filled ellipse, else None."""
+    if len(contour) < 6:  # most contours of a threshold image are specks: no area to compute
+        return None
     area = float(cv2.contourArea(contour))
-    if not min_area <= area <= max_area or len(contour) < 6:
+    if not min_area <= area <= max_area:
         return None
     x, y, bw, bh = cv2.boundingRect(contour)
     h, w = shape

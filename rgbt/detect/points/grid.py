@@ -57,8 +57,7 @@ def ring_check(img: np.ndarray, pts: np.ndarray, radius: float, min_contrast: fl
     ring = pts[:, None, :] + radius * _RING[None]
     prof = bilinear(img, ring[..., 0], ring[..., 1])  # (K, N)
     prof = (np.roll(prof, 1, axis=1) + 2 * prof + np.roll(prof, -1, axis=1)) / 4  # tame pixel noise
-    lo = np.percentile(prof, 10, axis=1)
-    hi = np.percentile(prof, 90, axis=1)
+    lo, hi = np.percentile(prof, (10, 90), axis=1)  # one call: this runs for every candidate the grid grows to
     mid = (lo + hi) / 2
     b = prof > mid[:, None]
     trans = b != np.roll(b, 1, axis=1)
