@@ -11,7 +11,7 @@ import pytest
 
 # --- speed (issue 13): bytecode written and reused, as Python does by default, even where the environment says
 # PYTHONDONTWRITEBYTECODE (this machine does): otherwise every xdist worker, the forkserver and each of the tests'
-# ~100 Python subprocesses (the CLI, scripts, the README's blocks) compile rgbt/ again from source (0.2-0.5 s of
+# ~90 Python subprocesses (the CLI, scripts, the README's blocks) compile rgbt/ again from source (0.2-0.5 s of
 # CPU each). Set before the imports below, so the controller writes the first .pyc files before the workers start;
 # the files go to rgbt/__pycache__ and tests/__pycache__ (git-ignored), never to site-packages (pip compiled those).
 sys.dont_write_bytecode = False
@@ -203,17 +203,17 @@ else:
 # --- speed/coverage (issue 13): the slowest modules first, so that with two xdist workers (--dist loadscope,
 # --no-loadscope-reorder: modules are handed out in this order) the long ones do not start last. CPU seconds
 # measured on the 2-core machine (whole module, fixtures included); every other module keeps its place after them.
-SLOW_MODULES = ("test_readme.py",                  # 99-111 s CPU (xdist worker, with coverage; session 5)
-                "test_cmd_calibrate_refusal.py",   # 70-78 s (builds flight_dir and flight_a for both workers)
-                "test_realdata.py",                # 78 s, with the two grouped with it (SCOPE_GROUPS) 107 s;
-                "test_realdata_chessboard_sb.py",  # 25 s   skipped without ../shared/realdata
+SLOW_MODULES = ("test_readme.py",                  # 92 s CPU (xdist worker, with coverage; session 6; 99-111 before)
+                "test_cmd_calibrate_refusal.py",   # 56 s (builds flight_dir and flight_a for both workers)
+                "test_realdata.py",                # 60 s, with the two grouped with it (SCOPE_GROUPS) 90 s;
+                "test_realdata_chessboard_sb.py",  # 26 s   skipped without ../shared/realdata
                 "test_realdata_verdict.py",        # 4 s
-                "test_cmd_calibrate.py",           # 32-34 s (builds flight_b)
-                "test_export_ray_cluster.py",      # 6 s CPU here, but ~25 s of wall for the Ray nodes
-                "test_cli_command_options.py",     # 19-28 s
-                "test_detect_points_saddle.py",    # 20 s
-                "test_cli_calibrate_options.py",   # 23-29 s
-                "test_dataset.py")                 # 24-30 s
+                "test_cmd_calibrate.py",           # 26 s (builds flight_b)
+                "test_export_ray_cluster.py",      # 4 s CPU here, but ~20 s of wall for the Ray nodes
+                "test_cli_command_options.py",     # 16 s
+                "test_detect_points_saddle.py",    # 19 s
+                "test_cli_calibrate_options.py",   # 21 s
+                "test_dataset.py")                 # 10 s
 
 
 # Modules that run on one worker, one after the other (xdist's loadscope hands out these groups as one unit): the

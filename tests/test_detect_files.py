@@ -75,13 +75,13 @@ def test_false_colour_thermal_file_is_read_through_its_palette(tmp_path):
 
 def test_shared_detections_memo_is_the_detection_and_shared_through_its_folder(image_dir, tmp_path, monkeypatch):
     """The tests' detection memo (``helpers.memo_detect``): a hit equals a fresh detection (this call's path), the
-    same pixels in another file hit, other options or another board miss, and a second process (an empty
+    same pixels in another file hit, another option misses, and a second process (an empty
     in-process memo) reads the result its folder holds instead of detecting."""
+    import functools
+
     import helpers
 
     import rgbt.detect.files as files
-
-    import functools
 
     calls, detect = [], files.detect
 
