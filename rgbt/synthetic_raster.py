@@ -49,9 +49,9 @@ def _rays_of(cam: CameraModel, ss: int) -> tuple[np.ndarray, np.ndarray]:
 def vignetting(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     """A thermal sensor's vignetting factor (1 at the centre, 0.88 in the corners) and additive left-to-right
     gradient (0 to 0.05) on an (h, w) grid: two read-only float64 arrays, cached."""
-    yy, xx = np.mgrid[0:h, 0:w]
+    yy, xx = np.arange(h)[:, None], np.arange(w)[None, :]  # broadcast: one (h, w) array, not five
     r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
-    return _read_only(1.0 - 0.12 * r2), _read_only(0.05 * (xx / w))
+    return _read_only(1.0 - 0.12 * r2), _read_only(np.broadcast_to(0.05 * (xx / w), (h, w)))
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:
