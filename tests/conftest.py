@@ -13,7 +13,7 @@ import pytest
 # PYTHONDONTWRITEBYTECODE (this machine does): otherwise every xdist worker, the forkserver and each of the tests'
 # ~90 Python subprocesses (the CLI, scripts, the README's blocks) compile rgbt/ again from source (0.2-0.5 s of
 # CPU each). Set before the imports below, so the controller writes the first .pyc files before the workers start;
-# the files go to rgbt/__pycache__ and tests/__pycache__ (git-ignored), never to site-packages (pip compiled those).
+# the files go to __pycache__/ folders of the checkout (git-ignored); site-packages has its own (pip compiles them).
 sys.dont_write_bytecode = False
 os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
