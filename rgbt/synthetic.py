@@ -218,7 +218,7 @@ class SyntheticRig:
         return [slice(r, min(r + step, h)) for r in range(0, h, step)]
 
     def _board_coords(self, name: str, R_c: np.ndarray, t_c: np.ndarray,
-                      rows: slice = slice(None)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      rows: slice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Board-plane coordinates (metres) seen by the sub-samples of ``rows`` and ray depth; (rows, W) each."""
         x, y = subsample_rays(self.camera(name), self.supersample[name])
         x, y = x[rows], y[rows]

@@ -147,9 +147,10 @@ def flight_b(tmp_path_factory):
 # --- speed (issue 13): tests that calibrate the same rendered flights with different options share detections
 @pytest.fixture(scope="session")
 def detections_store(tmp_path_factory) -> Path:
-    """A folder of this test run common to its xdist workers (``helpers.built_once``'s): pickled detections."""
-    base = tmp_path_factory.getbasetemp()
-    store = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "shared-detections"
+    """A folder of this test run common to its xdist workers (``helpers.run_root``): pickled detections."""
+    from helpers import run_root
+
+    store = run_root(tmp_path_factory) / "shared-detections"
     store.mkdir(exist_ok=True)
     return store
 

@@ -65,16 +65,21 @@ def rank_corr(a: np.ndarray, b: np.ndarray) -> float:
 REPO = Path(__file__).resolve().parents[1]
 
 
+def run_root(tmp_path_factory) -> Path:
+    """A folder of this test run common to its xdist workers: ``getbasetemp().parent`` in a worker (the workers'
+    temporary folders lie side by side in it), the session's own ``getbasetemp()`` without xdist."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
 def built_once(tmp_path_factory, name: str, build: Callable[[Path], object]) -> Path:
     """A folder ``build(folder)`` fills, built once per test run and shared by every xdist worker of the run.
 
-    The first caller builds it under an exclusive lock on a file beside the workers' temporary folders
-    (``getbasetemp().parent``, common to the workers of one run; without xdist the session's own
-    ``getbasetemp()``); later callers wait on the lock and reuse it (a ``.done`` marker written last, so a build
+    The first caller builds it under an exclusive lock on a file in the run's folder (:func:`run_root`); later
+    callers wait on the lock and reuse it (a ``.done`` marker written last, so a build
     that failed is started again, not reused). Tests read these folders and never write into them.
     """
-    base = tmp_path_factory.getbasetemp()
-    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    root = run_root(tmp_path_factory)
     out, done = root / f"shared-{name}", root / f"shared-{name}.done"
     with open(root / f"shared-{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
