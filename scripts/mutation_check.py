@@ -572,11 +572,11 @@ _FEW = ("only a tag with fewer than 2 pixels gets another centre, and such a tag
 EQUIVALENT.update({
     _DT + '_TagModel.__init__::self._su = self._sv = np.zeros(0)::39::0 -> 1':
         "never read: render compares with _su / _sv only once a grid exists, and the first render sets them",
-    _DT + '_TagModel.render::redo = (np.abs(su / self._su - 1) > 2e-3) | (np.abs(sv / self._sv - 1) > 2e-3)::20::> ->'
-    ' >= (#0)':
+    _DT + '_TagModel.render::redo = (np.abs(su / self._su[at] - 1) > 2e-3) | (np.abs(sv / self._sv[at] - 1) > 2e-3)::'
+    '20::> -> >= (#0)':
         _FLOATEQ,
-    _DT + '_TagModel.render::redo = (np.abs(su / self._su - 1) > 2e-3) | (np.abs(sv / self._sv - 1) > 2e-3)::57::> ->'
-    ' >= (#0)':
+    _DT + '_TagModel.render::redo = (np.abs(su / self._su[at] - 1) > 2e-3) | (np.abs(sv / self._sv[at] - 1) > 2e-3)::'
+    '61::> -> >= (#0)':
         _FLOATEQ,
     _DT + '_TagModel.sample::flat = grids.reshape(-1)::30::1 -> 2':
         _NEG,
@@ -652,25 +652,19 @@ EQUIVALENT.update({
         _WSUM,
     _DT + '_TemplateFit._start::d0 = np.bincount(tag_of, B0 * obs, T) / np.maximum(wb, 1e-9)::63::1e-09 -> 2e-09':
         _WSUM,
-    _DT + '_TemplateFit.solve::JtJ = np.stack([J[:, a:b] @ J[:, a:b].T for a, b in zip(starts, ends, strict=True)]).a'
-    'stype(np.float64)::89::True -> False':
+    _DT + '_TemplateFit.solve::ranges = list(zip(px.starts, px.ends, strict=True))::57::True -> False':
         _STRICT,
-    _DT + '_TemplateFit.solve::Jtr = np.stack([J[:, a:b] @ r[a:b] for a, b in zip(starts, ends, strict=True)]).astype'
-    '(np.float64)::84::True -> False':
-        _STRICT,
-    _DT + '_TemplateFit.solve::step[few] = 0.0::24::0.0 -> 1.0':
-        "a few-pixel tag is done from the start, so its step is never accepted (better needs ~done)",
-    _DT + '_TemplateFit.solve::I_new, _ = self.evaluate(Hn, bn, pn, False)::49::False -> True':
+    _DT + '_TemplateFit.solve::I_new, _ = self.evaluate(Hn, bn, pn, False, px)::49::False -> True':
         "the same intensities; the Jacobian computed along is dropped",
-    _DT + '_TemplateFit.solve::better = (cost_new < cost) & (jump <= np.maximum(1.0, 0.4 * bit)) & ~done::22::< -> <='
-    ' (#0)':
+    _DT + '_TemplateFit.solve::better = (cost_new < cost[a]) & (jump <= np.maximum(1.0, 0.4 * bit[a]))::22::< -> <= '
+    '(#0)':
         _FLOATEQ,
-    _DT + '_TemplateFit.solve::better = (cost_new < cost) & (jump <= np.maximum(1.0, 0.4 * bit)) & ~done::42::<= -> <'
-    ' (#0)':
+    _DT + '_TemplateFit.solve::better = (cost_new < cost[a]) & (jump <= np.maximum(1.0, 0.4 * bit[a]))::45::<= -> < '
+    '(#0)':
         _FLOATEQ,
-    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::31::< -> <= (#0)':
+    _DT + '_TemplateFit.solve::done[a] |= (better & (jump < 5e-3)) | (~better & (lam[a] > 1e6))::34::< -> <= (#0)':
         _FLOATEQ,
-    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::59::> -> >= (#0)':
+    _DT + '_TemplateFit.solve::done[a] |= (better & (jump < 5e-3)) | (~better & (lam[a] > 1e6))::62::> -> >= (#0)':
         _FLOATEQ,
     _DT + '_refine_template_batch::return corners.copy(), quad_centres(corners), np.zeros(T, bool), np.full(T, sigma)'
     '::8::return None':
@@ -711,9 +705,10 @@ EQUIVALENT.update({
         _CONVT + "1e-13 px (D is the diagonal of JtJ, many orders above 1e-12)",
     _DT + '_TemplateFit.solve::D = np.einsum("tii->ti", JtJ) + 1e-12::44::1e-12 -> 2e-12':
         _CONVT + "1e-13 px (D is the diagonal of JtJ, many orders above 1e-12)",
-    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::38::0.005 -> 0.01':
+    _DT + '_TemplateFit.solve::done[a] |= (better & (jump < 5e-3)) | (~better & (lam[a] > 1e6))::41::0.005 -> 0.01':
         _CONVT + "4.6e-4 px (a looser stop test)",
-    _DT + '_TemplateFit.solve::done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))::65::1000000.0 -> 2000000.0':
+    _DT + '_TemplateFit.solve::done[a] |= (better & (jump < 5e-3)) | (~better & (lam[a] > 1e6))::71::1000000.0 -> '
+    '2000000.0':
         _CONVT + "0 px (no tag reaches the heavy-damping stop)",
 })
 

@@ -120,25 +120,27 @@ def exact0(rig):
 # a smaller RGB sensor to keep the tests quick; B = another seed, RGB size, 3 cm baseline and the paper's 5x7
 # board with two holes.
 @pytest.fixture(scope="session")
-def flight_a(tmp_path_factory):
-    from helpers import built_once, calibrate_flight
+def flight_a(tmp_path_factory, detections_store):
+    from helpers import built_once, calibrate_flight, detections_shared
 
     def build(out):
         generate_dataset(out, n_board=14, n_facade=3, seed=0, rgb_size=(1600, 1200), progress=False)
-        calibrate_flight(out)
+        with detections_shared(detections_store):  # the tests that calibrate it again find these
+            calibrate_flight(out)
 
     out = built_once(tmp_path_factory, "rig_a", build)
     return out, load_calibration(out / "calibration.json"), load_ground_truth(out)
 
 
 @pytest.fixture(scope="session")
-def flight_b(tmp_path_factory):
-    from helpers import PAPER_BOARD, built_once, calibrate_flight
+def flight_b(tmp_path_factory, detections_store):
+    from helpers import PAPER_BOARD, built_once, calibrate_flight, detections_shared
 
     def build(out):
         generate_dataset(out, n_board=12, n_facade=3, seed=5, rgb_size=(2000, 1500), baseline_m=0.03,
                          board=PAPER_BOARD, progress=False)
-        calibrate_flight(out)
+        with detections_shared(detections_store):
+            calibrate_flight(out)
 
     out = built_once(tmp_path_factory, "rig_b", build)
     return out, load_calibration(out / "calibration.json"), load_ground_truth(out)

@@ -5,12 +5,13 @@ Import as ``from helpers import ...`` (pytest puts tests/ on sys.path through te
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import math
 import os
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import cv2
@@ -145,7 +146,24 @@ def memo_detect(detect: Callable, store: Path | None = None) -> Callable:
         out.path = None if kwargs.get("path") is None else str(kwargs["path"])
         return out
 
+    memo.memo_of = detect  # marks a memo: detections_shared does not wrap one twice
     return memo
+
+
+@contextlib.contextmanager
+def detections_shared(store: Path | None) -> Iterator[None]:
+    """``rgbt.detect.files.detect`` through :func:`memo_detect` while the block runs, for module and session
+    fixtures (the builds of shared flights): they are set up before a test's function-scoped ``shared_detections``
+    fixture, so without this their detections would be neither remembered nor taken from the store."""
+    import rgbt.detect.files as files
+
+    orig = files.detect
+    if not hasattr(orig, "memo_of"):
+        files.detect = memo_detect(orig, store=store)
+    try:
+        yield
+    finally:
+        files.detect = orig
 
 
 # ---- export: a small rendered flight, clean and dirty copies

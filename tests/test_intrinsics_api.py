@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import FOCAL_TOL, focal_errors, interior, max_model_difference_px
+from helpers import FOCAL_TOL, detections_shared, focal_errors, interior, max_model_difference_px
 
 from rgbt.board import load_board
 from rgbt.calibration import CameraModel
@@ -15,12 +15,13 @@ pytestmark = pytest.mark.usefixtures("shared_detections")  # the same flights, d
 
 
 @pytest.fixture(scope="module")
-def flight_detections(flight_dir):
+def flight_detections(flight_dir, detections_store):
     """Detections in the rendered synthetic flight (24 board views per camera), once per module."""
     board = load_board(flight_dir / "board.yaml")
     out = {}
     for name in ("rgb", "thermal"):
-        dets, bad = detect_files([flight_dir / "board" / name], board, camera=name, progress=False)
+        with detections_shared(detections_store):  # a module fixture: set up before shared_detections
+            dets, bad = detect_files([flight_dir / "board" / name], board, camera=name, progress=False)
         assert not bad
         out[name] = dets
     return board, out

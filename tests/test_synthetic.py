@@ -117,6 +117,43 @@ def test_bad_ground_truth_files_are_named(tmp_path):
         load_ground_truth(p)
 
 
+def test_rays_by_newton_are_opencvs_undistortion():
+    """``synthetic_raster._undistort_normalized`` (Newton on the pinhole distortion equations) gives OpenCV's
+    undistorted rays; a lens model it does not handle (fisheye, tilt) and points where the lens model folds back (no
+    ray maps there) are OpenCV's own answer, bit for bit."""
+    from rgbt.calibration import CameraModel
+    from rgbt.synthetic_raster import _undistort_normalized
+
+    def both(cam, u, v):
+        x, y = _undistort_normalized(cam, u, v)
+        ref = cam.undistort_points(np.stack([u.ravel(), v.ravel()], axis=1), to_normalized=True)
+        return np.stack([x.ravel(), y.ravel()], axis=1), ref
+
+    th = make_rig(seed=0).thermal  # k1 = -0.38: the strongest lens of the synthetic rigs
+    uu, vv = np.meshgrid(np.linspace(-0.5, th.width - 0.5, 161), np.linspace(-0.5, th.height - 0.5, 129))
+    rational = CameraModel(th.image_size, th.K, [-0.3, 0.1, 1e-3, -1e-3, 0.01, 0.05, 0.01, 1e-3, 1e-3, -5e-4, 8e-4,
+                                                 2e-4], model="pinhole-rational")  # with a thin prism
+    for cam in (th, rational):
+        got, ref = both(cam, uu, vv)
+        assert np.abs(got - ref).max() < 5e-15  # measured 2.0e-15 (OpenCV stops at 1e-12 px: ~1e-15 here)
+    ideal = CameraModel(th.image_size, th.K, [0, 0, 0, 0, 0])  # no distortion: the pinhole rays at once
+    got, _ = both(ideal, uu, vv)
+    np.testing.assert_allclose(got, np.stack([(uu.ravel() - th.K[0, 2]) / th.K[0, 0],
+                                              (vv.ravel() - th.K[1, 2]) / th.K[1, 1]], axis=1), rtol=0, atol=1e-16)
+    fisheye = CameraModel(th.image_size, th.K, [0.1, -0.05, 0.01, 0.0], model="fisheye")
+    tilted = CameraModel(th.image_size, th.K, [-0.3, 0.1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0.01, 0.0])
+    for cam in (fisheye, tilted):
+        got, ref = both(cam, uu, vv)
+        np.testing.assert_array_equal(got, ref)
+    # k1 = -0.6: the distorted radius r (1 - 0.6 r^2) peaks at 0.497; a pixel 0.6 out has no ray
+    folded = CameraModel(th.image_size, th.K, [-0.6, 0, 0, 0, 0])
+    f, cx = th.K[0, 0], th.K[0, 2]
+    u = cx + f * np.array([0.3, 0.45, 0.6, 0.7])
+    got, ref = both(folded, u, np.full(4, th.K[1, 2]))
+    assert np.abs(got[:2] - ref[:2]).max() < 5e-15
+    np.testing.assert_array_equal(got[2:], ref[2:])
+
+
 def test_subsample_rays_are_opencvs_shared_read_only_and_bounded(monkeypatch):
     """``synthetic_raster.subsample_rays``: sub-sample (k, l) of pixel (i, j) at (i + (k + 0.5) / ss - 0.5, ...)
     undistorted by OpenCV; one read-only array pair per camera, shared by rigs of one seed; at most

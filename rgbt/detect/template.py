@@ -55,25 +55,31 @@ class _TagModel:
         self._grids: np.ndarray | None = None
         self._su = self._sv = np.zeros(0)
 
-    def render(self, su: np.ndarray, sv: np.ndarray) -> np.ndarray:
+    def render(self, su: np.ndarray, sv: np.ndarray, tags: np.ndarray | None = None) -> np.ndarray:
         """(T, G, G) blurred grids for per-tag blur widths in cells (su along u, sv along v).
 
-        Tags whose blur is within 0.2% of the one their grid was rendered with keep their grid.
+        Tags whose blur is within 0.2% of the one their grid was rendered with keep their grid. With ``tags``
+        (indices, after a first call for all tags), ``su`` and ``sv`` are those tags' widths and only their
+        grids are brought up to date; the others are returned as they were.
         """
         su, sv = np.asarray(su, np.float64), np.asarray(sv, np.float64)
+        if tags is not None and self._grids is None:
+            raise ValueError("the first render is of every tag")
         out = self._grids.copy() if self._grids is not None else np.empty_like(self.base)
+        at = np.arange(len(su)) if tags is None else np.asarray(tags)
         redo = np.ones(len(su), bool)
         if self._grids is not None:
-            redo = (np.abs(su / self._su - 1) > 2e-3) | (np.abs(sv / self._sv - 1) > 2e-3)
-        for k in np.nonzero(redo)[0]:
+            redo = (np.abs(su / self._su[at] - 1) > 2e-3) | (np.abs(sv / self._sv[at] - 1) > 2e-3)
+        for j in np.nonzero(redo)[0]:
             lim = 0.5 * self.base.shape[1]
-            sx = float(np.clip(su[k] * self.R, 0.3, lim)) if np.isfinite(su[k]) else lim
-            sy = float(np.clip(sv[k] * self.R, 0.3, lim)) if np.isfinite(sv[k]) else lim
+            sx = float(np.clip(su[j] * self.R, 0.3, lim)) if np.isfinite(su[j]) else lim
+            sy = float(np.clip(sv[j] * self.R, 0.3, lim)) if np.isfinite(sv[j]) else lim
+            k = at[j]
             out[k] = cv2.GaussianBlur(self.base[k], (0, 0), sigmaX=sx, sigmaY=sy, borderType=cv2.BORDER_CONSTANT)
         if self._grids is None:
             self._su, self._sv = su.copy(), sv.copy()
         else:  # the blur each grid was rendered with (not the last one asked for: small steps add up)
-            self._su[redo], self._sv[redo] = su[redo], sv[redo]
+            self._su[at[redo]], self._sv[at[redo]] = su[redo], sv[redo]
         self._grids = out
         return out
 
@@ -183,6 +189,31 @@ def template_batches(win: np.ndarray, budget: int | None = None) -> list[np.ndar
     return batches
 
 
+class _Pixels:
+    """The pixels of some tags of a :class:`_TemplateFit` (in its order: grouped by tag, ascending): the tags
+    ``tags`` (k,), their pixels' coordinates, photometric basis, observed values and tag (``tag_of``, the
+    batch's tag index), and per tag the pixel count and its range ``starts:ends`` in these arrays."""
+
+    FIELDS = ("x", "y", "dx", "dy", "dxx", "dxy", "dyy", "obs", "tag_of")
+
+    def __init__(self, tags: np.ndarray, counts: np.ndarray, **arrays: np.ndarray) -> None:
+        self.tags, self.counts = tags, counts
+        self.ends = np.cumsum(counts)
+        self.starts = self.ends - counts
+        for name in self.FIELDS:
+            setattr(self, name, arrays[name])
+
+    def keep(self, tags: np.ndarray) -> tuple[_Pixels, np.ndarray]:
+        """The pixels of ``tags`` (a subset of this set's tags, ascending) and the mask (P,) that selects them."""
+        m = np.isin(self.tag_of, tags)
+        counts = self.counts[np.isin(self.tags, tags)]
+        return _Pixels(tags, counts, **{f: getattr(self, f)[m] for f in self.FIELDS}), m
+
+    def rep(self, a: np.ndarray) -> np.ndarray:
+        """Per-tag rows (k, c) → per-pixel rows (c, P), float32."""
+        return np.repeat(a.T.astype(np.float32), self.counts, axis=1)
+
+
 class _TemplateFit:
     """One batch of tags fitted together (:func:`refine_template`): the pixels each tag's fit reads, the tag
     model, the photometric basis, and the Levenberg-Marquardt steps over all tags at once.
@@ -246,8 +277,6 @@ class _TemplateFit:
         T, tag_of, x, y, corners = self.T, self.tag_of, self.x, self.y, self.corners
         counts = np.bincount(tag_of, minlength=T)
         self.counts, self.few = counts, counts < 30
-        self.ends = np.cumsum(counts)
-        self.starts = self.ends - counts  # pixels are grouped by tag
         obs = gray[self.yi, self.xi].astype(np.float32)
         xc = np.bincount(tag_of, x, T) / np.maximum(counts, 1)
         yc = np.bincount(tag_of, y, T) / np.maximum(counts, 1)
@@ -256,6 +285,7 @@ class _TemplateFit:
         dy = ((y - yc[tag_of]) / sc[tag_of]).astype(np.float32)
         self.obs, self.dx, self.dy = obs, dx, dy
         self.dxx, self.dxy, self.dyy = dx * dx, dx * dy, dy * dy
+        self.all = _Pixels(np.arange(T), counts, **{f: getattr(self, f) for f in _Pixels.FIELDS})
 
         # initial photometry from the initial geometry
         model = self.model
@@ -273,30 +303,32 @@ class _TemplateFit:
         self.Nc_inv = np.linalg.inv(self.Nc)
         self.csq = np.array([[0, 0, 1], [self.n, 0, 1], [self.n, self.n, 1], [0, self.n, 1]], np.float64)
 
-    def rep(self, a: np.ndarray) -> np.ndarray:
-        """Per-tag rows (T, k) → per-pixel rows (k, P), float32."""
-        return np.repeat(a.T.astype(np.float32), self.counts, axis=1)
-
-    def evaluate(self, H: np.ndarray, bow: np.ndarray, phot: np.ndarray, grads: bool
+    def evaluate(self, H: np.ndarray, bow: np.ndarray, phot: np.ndarray, grads: bool, px: _Pixels | None = None
                  ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Model intensities (P,) and, with ``grads``, the Jacobian (NP, P) of the state ``H, bow, phot``."""
-        x, y, n, half, tag_of, model = self.x, self.y, self.n, self.half, self.tag_of, self.model
-        dx, dy, dxx, dxy, dyy = self.dx, self.dy, self.dxx, self.dxy, self.dyy
-        hi = self.rep(np.linalg.inv(H).reshape(self.T, 9))
+        """Model intensities (P,) and, with ``grads``, the Jacobian (NP, P) of the state ``H, bow, phot``, on the
+        pixels ``px`` (default: every tag's; the state's rows are those of ``px.tags``). A pixel's values depend
+        only on its own tag's state, so they are the same whichever other tags the set holds."""
+        px = self.all if px is None else px
+        x, y, n, half, tag_of, model = px.x, px.y, self.n, self.half, px.tag_of, self.model
+        dx, dy, dxx, dxy, dyy = px.dx, px.dy, px.dxx, px.dxy, px.dyy
+        rep = px.rep
+        hi = rep(np.linalg.inv(H).reshape(len(px.tags), 9))
         xx_, yy_ = x, y
         pu, pv = _project(hi, x, y)
         fu, fv = 4 * pu * (n - pu) / n**2, 4 * pv * (n - pv) / n**2
         if np.any(bow):
-            kk = self.rep(bow)
+            kk = rep(bow)
             for _ in range(3):  # fixed point of H(p) = x - bow(p); the bow is a fraction of a pixel
                 xx_, yy_ = x - fu * kk[0] - fv * kk[2], y - fu * kk[1] - fv * kk[3]
                 pu, pv = _project(hi, xx_, yy_)
                 fu, fv = 4 * pu * (n - pu) / n**2, 4 * pv * (n - pv) / n**2
         s = np.exp(phot[:, 4])
-        su, sv = s * self.gu_t, s * self.gv_t
-        grids = model.render(su, sv)
-        res = model.sample(grids, tag_of, pu, pv, su if grads else None, sv)
-        t = self.rep(phot)
+        su, sv = s * self.gu_t[px.tags], s * self.gv_t[px.tags]
+        grids = model.render(su, sv, px.tags)
+        su_t, sv_t = np.zeros(self.T), np.zeros(self.T)  # per tag of the batch, for the lookup by tag_of
+        su_t[px.tags], sv_t[px.tags] = su, sv
+        res = model.sample(grids, tag_of, pu, pv, su_t if grads else None, sv_t)
+        t = rep(phot)
         contrast = t[3] + t[8] * dx + t[9] * dy
         I = t[0] + t[1] * dx + t[2] * dy + t[5] * dxx + t[6] * dxy + t[7] * dyy - contrast * res[0]
         if not grads:
@@ -329,23 +361,26 @@ class _TemplateFit:
         J[20], J[21] = -dx * res[0], -dy * res[0]
         return I, J
 
-    def apply(self, H: np.ndarray, bow: np.ndarray, phot: np.ndarray, step: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The state after a step (T, NP): composed homographies, bows and photometry (blur kept physical)."""
+    def apply(self, H: np.ndarray, bow: np.ndarray, phot: np.ndarray, step: np.ndarray,
+              tags: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The state after a step (T, NP): composed homographies, bows and photometry (blur kept physical); with
+        ``tags``, the state and step are those tags' rows."""
         d = step[:, :8]
-        M = np.zeros((self.T, 3, 3))
+        M = np.zeros((len(step), 3, 3))
         M[:, 0, 0], M[:, 0, 1], M[:, 0, 2] = 1 + d[:, 0], d[:, 1], d[:, 2]
         M[:, 1, 0], M[:, 1, 1], M[:, 1, 2] = d[:, 3], 1 + d[:, 4], d[:, 5]
         M[:, 2, 0], M[:, 2, 1], M[:, 2, 2] = d[:, 6], d[:, 7], 1.0
         Hn = H @ self.Nc_inv[None] @ M @ self.Nc[None]
         pn = phot + step[:, 12:]
-        pn[:, 4] = np.clip(pn[:, 4], self.log_sig_lo, self.log_sig_hi)  # blur stays physical: 0.2 px to ~a cell
+        hi = self.log_sig_hi if tags is None else self.log_sig_hi[tags]
+        pn[:, 4] = np.clip(pn[:, 4], self.log_sig_lo, hi)  # blur stays physical: 0.2 px to ~a cell
         return Hn / Hn[:, 2:3, 2:3], bow + step[:, 8:12], pn
 
-    def tag_cost(self, I: np.ndarray) -> np.ndarray:
-        """Sum of squared residuals per tag (T,)."""
-        r = self.obs - I
-        return np.bincount(self.tag_of, r * r, self.T)
+    def tag_cost(self, I: np.ndarray, px: _Pixels | None = None) -> np.ndarray:
+        """Sum of squared residuals per tag of ``px`` (default every tag: (T,))."""
+        px = self.all if px is None else px
+        r = px.obs - I
+        return np.bincount(px.tag_of, r * r, self.T)[px.tags]
 
     def quad_of(self, Hm: np.ndarray) -> np.ndarray:
         """Tag corners (T, 4, 2) of homographies (T, 3, 3)."""
@@ -353,38 +388,47 @@ class _TemplateFit:
         return p[..., :2] / p[..., 2:]
 
     def solve(self, iterations: int) -> None:
-        """Levenberg-Marquardt per tag, all tags at once, with a trust region on the corners' moves."""
-        H, bow, phot, obs, few, bit = self.H, self.bow, self.phot, self.obs, self.few, self.bit
-        starts, ends = self.starts, self.ends
-        done = few.copy()
+        """Levenberg-Marquardt per tag, all tags at once, with a trust region on the corners' moves.
+
+        Each step works on the pixels of the tags not done yet only (``px``): a tag's residuals, Jacobian and
+        step depend on its own pixels and state alone, so a done tag is left out without changing the others."""
+        H, bow, phot, bit = self.H, self.bow, self.phot, self.bit
+        done = self.few.copy()
         lam = np.full(self.T, 1e-3)
-        I, J = self.evaluate(H, bow, phot, True)
-        cost = self.tag_cost(I)
+        cost = np.zeros(self.T)
+        px = self.all.keep(np.nonzero(~done)[0])[0]
+        I, J = self.evaluate(H[px.tags], bow[px.tags], phot[px.tags], True, px)
+        cost[px.tags] = self.tag_cost(I, px)
         eye = np.eye(self.NP)
         for _ in range(iterations):
-            r = obs - I
-            JtJ = np.stack([J[:, a:b] @ J[:, a:b].T for a, b in zip(starts, ends, strict=True)]).astype(np.float64)
-            Jtr = np.stack([J[:, a:b] @ r[a:b] for a, b in zip(starts, ends, strict=True)]).astype(np.float64)
+            a = px.tags
+            if len(a) == 0:
+                break
+            r = px.obs - I
+            ranges = list(zip(px.starts, px.ends, strict=True))
+            JtJ = np.stack([J[:, s:e] @ J[:, s:e].T for s, e in ranges]).astype(np.float64)
+            Jtr = np.stack([J[:, s:e] @ r[s:e] for s, e in ranges]).astype(np.float64)
             D = np.einsum("tii->ti", JtJ) + 1e-12
-            Amat = JtJ + lam[:, None, None] * D[:, :, None] * eye[None]
-            Amat[few] = eye
+            Amat = JtJ + lam[a, None, None] * D[:, :, None] * eye[None]
             step = np.linalg.solve(Amat, Jtr[..., None])[..., 0]
-            step[few] = 0.0
-            Hn, bn, pn = self.apply(H, bow, phot, step)
-            I_new, _ = self.evaluate(Hn, bn, pn, False)
-            cost_new = self.tag_cost(I_new)
+            Hn, bn, pn = self.apply(H[a], bow[a], phot[a], step, a)
+            I_new, _ = self.evaluate(Hn, bn, pn, False, px)
+            cost_new = self.tag_cost(I_new, px)
             # trust region: a step that moves a corner by more than ~0.4 cell is a jump to another basin
-            jump = np.linalg.norm(self.quad_of(Hn) - self.quad_of(H), axis=2).max(axis=1)
-            better = (cost_new < cost) & (jump <= np.maximum(1.0, 0.4 * bit)) & ~done
-            H[better], bow[better], phot[better] = Hn[better], bn[better], pn[better]
-            lam = np.where(better, lam * 0.3, lam * 10.0)
+            jump = np.linalg.norm(self.quad_of(Hn) - self.quad_of(H[a]), axis=2).max(axis=1)
+            better = (cost_new < cost[a]) & (jump <= np.maximum(1.0, 0.4 * bit[a]))
+            H[a[better]], bow[a[better]], phot[a[better]] = Hn[better], bn[better], pn[better]
+            lam[a] = np.where(better, lam[a] * 0.3, lam[a] * 10.0)
             # a tag is done once its corners stop moving, or when no step helps even with heavy damping
-            done |= (better & (jump < 5e-3)) | (~better & (lam > 1e6))
+            done[a] |= (better & (jump < 5e-3)) | (~better & (lam[a] > 1e6))
             if done.all():
                 break
-            if better.any():
-                I, J = self.evaluate(H, bow, phot, True)
-                cost = self.tag_cost(I)
+            if done[a].any():  # the tags still going, and their pixels
+                px, m = px.keep(a[~done[a]])
+                I, J = I[m], J[:, m]
+            if better.any():  # (as with every tag: a tag done in this step still counts)
+                I, J = self.evaluate(H[px.tags], bow[px.tags], phot[px.tags], True, px)
+                cost[px.tags] = self.tag_cost(I, px)
 
     def result(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(corners (T, 4, 2), centres (T, 2), ok (T,), blur sigma px (T,)); tags not ok keep their input."""

@@ -136,6 +136,11 @@ def read_json_file(path: str | Path, what: str, error: type[RgbtError] = Calibra
 def jsonable(x: Any) -> Any:
     """Make ``x`` JSON-safe, recursively: arrays and tensors to lists, numpy scalars to numbers, paths to
     strings, non-finite floats to None (JSON has no infinity: a plane at infinity is null)."""
+    t = type(x)  # the common leaves first, by exact type: long lists of numbers are most of a calibration's errors
+    if t is float:
+        return x if math.isfinite(x) else None
+    if t is int or t is str or t is bool or x is None:
+        return x
     if isinstance(x, dict):
         return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
