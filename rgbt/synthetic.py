@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,8 @@ __all__ = [
 
 GROUND_TRUTH_SCHEMA = "rgbt.synthetic-truth/1"
 RENDER_BAND_ROWS = 32  # sub-sample rows the shading works on at a time (SyntheticRig._rows)
+TEXTURE_CACHE_BYTES = 256 * 2**20  # board textures kept for later renders (least recently used go first)
+_TEXTURES: OrderedDict[tuple[str, int], tuple[np.ndarray, float]] = OrderedDict()
 
 
 def rotation_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
@@ -111,7 +114,6 @@ class SyntheticRig:
         # Sub-samples per pixel side: thermal tags can be ~2 px per cell at grazing angles, where a
         # single bilinear texture lookup per pixel would alias; the block mean is exact area sampling.
         self.supersample = {"rgb": 1, "thermal": 3}
-        self._textures: dict[tuple[int, int], tuple[np.ndarray, float]] = {}
 
     # -------------------------------------------------------------------------------- truth
     def calibration(self, distance_m: float | None = None) -> RigCalibration:
@@ -196,16 +198,22 @@ class SyntheticRig:
 
     # -------------------------------------------------------------------------------- rendering
     def _texture(self, board: Board, px_per_m: float) -> tuple[np.ndarray, float, float]:
-        # Reuse textures within a factor of sqrt(2) of the wanted resolution.
+        """The board's texture (float32, 1 = plate), its margin (m) and resolution (px/m): the nearest level of a
+        sqrt(2) ladder to ``px_per_m``, rendered once per board and level for every rig of the process."""
         level = int(round(2 * math.log2(px_per_m)))
-        key = (id(board), level)
         ppm = 2 ** (level / 2)
-        if key not in self._textures:
+        key = (json.dumps(asdict(board), sort_keys=True, default=str), level)  # every field render() reads
+        if key in _TEXTURES:
+            _TEXTURES.move_to_end(key)
+        else:
             tex, margin = board.render(ppm)
             # Pre-filter so bilinear sampling at up to ~1.5 texels per pixel does not alias.
             tex = cv2.GaussianBlur(tex.astype(np.float32) / 255.0, (0, 0), 0.6)
-            self._textures[key] = (tex, margin)
-        tex, margin = self._textures[key]
+            tex.flags.writeable = False
+            while _TEXTURES and tex.nbytes + sum(t.nbytes for t, _ in _TEXTURES.values()) > TEXTURE_CACHE_BYTES:
+                _TEXTURES.popitem(last=False)
+            _TEXTURES[key] = (tex, margin)
+        tex, margin = _TEXTURES[key]
         return tex, margin, ppm
 
     def _rows(self, name: str) -> list[slice]:

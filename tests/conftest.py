@@ -28,6 +28,12 @@ WORKER_ENV = {
     # went to page faults. Other C libraries ignore these names. What the memory tests measure (RSS slopes, peaks
     # under address-space limits) does not depend on where glibc takes a block from.
     "MALLOC_MMAP_THRESHOLD_": str(1 << 30), "MALLOC_TRIM_THRESHOLD_": str(1 << 30),
+    # numpy asks the kernel for transparent huge pages (madvise) for every array of 4 MB or more; where the kernel
+    # zeroes, and first compacts memory for, each 2 MB page at its first touch (this VM: transparent_hugepage
+    # enabled=madvise, defrag=madvise), that cost half the time of a 2400x1800 render, more the fuller the page
+    # cache: 4 renders 4.8-6.4 s with huge pages, 2.3-2.4 s without (system time 6.9-8.3 s -> 0.9 s). numpy's
+    # documented switch; the values computed do not depend on it.
+    "NUMPY_MADVISE_HUGEPAGE": "0",
 }
 # With xdist workers on every core, one thread per worker: torch's and OpenBLAS's OpenMP pools and OpenCV's
 # pthreads pool of each worker otherwise spin against the other worker's (measured on 2 cores: 32 % less wall time

@@ -134,9 +134,11 @@ def find_ellipses(gray: np.ndarray, dark: bool, n_circles: int) -> Ellipses:
         if hier is None:
             continue
         hier = hier[0]
-        for k, (c, hr) in enumerate(zip(contours, hier, strict=True)):
-            if hr[3] != -1:
-                continue  # a hole's boundary: the other polarity's blob
+        # outer boundaries only (a hole's boundary is the other polarity's blob), and not the specks of a threshold
+        # image (fewer than 6 points, most of its contours): picked out at once, not one by one
+        n_points = np.fromiter(map(len, contours), np.int64, len(contours))
+        for k in np.nonzero((hier[:, 3] == -1) & (n_points >= 6))[0].tolist():
+            c = contours[k]
             e = _ellipse_of(c, (h, w), lo, hi)
             if e is not None and _holes_area(contours, hier, k) < 0.1 * e[5]:
                 found.append(e)  # a ring around a blob of the other polarity is not a circle
