@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from helpers import project_by_hand
 
+from rgbt.board import Board
 from rgbt.calibration import homography_from_extrinsics
 from rgbt.errors import DatasetError
 from rgbt.synthetic import load_ground_truth, make_rig, rotation_matrix
@@ -115,6 +116,32 @@ def test_bad_ground_truth_files_are_named(tmp_path):
     p.write_text(json.dumps({"schema": "rgbt.synthetic-truth/1", "images": [{"ids": [1]}]}))
     with pytest.raises(DatasetError, match="truth.json: malformed synthetic ground truth"):
         load_ground_truth(p)
+
+
+def test_board_textures_are_shared_by_rigs_and_bounded(monkeypatch):
+    """``SyntheticRig._texture``: one texture per board and resolution level for every rig of the process (read-only,
+    the same render as with a fresh cache); at most ``TEXTURE_CACHE_BYTES`` kept, the least recently used go first."""
+    import rgbt.synthetic as syn
+
+    monkeypatch.setattr(syn, "_TEXTURES", type(syn._TEXTURES)())
+    kw = dict(rgb_size=(160, 120), thermal_size=(80, 64))
+    a, b = make_rig(seed=4, **kw), make_rig(seed=4, **kw)
+    pose = a.board_poses(1, seed=4)[0]
+    first = a.render_board_view(pose, rng=1)
+    n = len(syn._TEXTURES)
+    assert n >= 1 and all(not t.flags.writeable for t, _ in syn._TEXTURES.values())
+    tex = a._texture(a.board, 3000.0)[0]
+    assert b._texture(b.board, 3000.0)[0] is tex  # another rig, the same board and level: the same array
+    again = b.render_board_view(pose, rng=1)
+    np.testing.assert_array_equal(again.rgb, first.rgb)
+    np.testing.assert_array_equal(again.thermal, first.thermal)
+    other = Board(rows=2, cols=3, tag_size_m=0.09, tag_spacing_m=0.027)  # another board: its own texture
+    assert a._texture(other, 3000.0)[0] is not tex
+    monkeypatch.setattr(syn, "TEXTURE_CACHE_BYTES", tex.nbytes)  # room for one texture of that size
+    newest = a._texture(other, 1500.0)[0]
+    kept = [t for t, _ in syn._TEXTURES.values()]
+    assert kept[-1] is newest and all(t is not tex for t in kept)  # the oldest made room
+    assert len(kept) == 1 or sum(t.nbytes for t in kept) <= tex.nbytes
 
 
 def test_rays_by_newton_are_opencvs_undistortion():
