@@ -212,17 +212,17 @@ else:
 # --- speed/coverage (issue 13): the slowest modules first, so that with two xdist workers (--dist loadscope,
 # --no-loadscope-reorder: modules are handed out in this order) the long ones do not start last. CPU seconds
 # measured on the 2-core machine (whole module, fixtures included); every other module keeps its place after them.
-SLOW_MODULES = ("test_readme.py",                  # 92 s CPU (xdist worker, with coverage; session 6; 99-111 before)
-                "test_cmd_calibrate_refusal.py",   # 56 s (builds flight_dir and flight_a for both workers)
+SLOW_MODULES = ("test_readme.py",                  # 56-64 s CPU (xdist worker, with coverage; session 7; 92 before)
+                "test_cmd_calibrate_refusal.py",   # 40 s (builds flight_dir and flight_a for both workers)
                 "test_realdata.py",                # 60 s, with the two grouped with it (SCOPE_GROUPS) 90 s;
                 "test_realdata_chessboard_sb.py",  # 26 s   skipped without ../shared/realdata
                 "test_realdata_verdict.py",        # 4 s
-                "test_cmd_calibrate.py",           # 26 s (builds flight_b)
-                "test_export_ray_cluster.py",      # 4 s CPU here, but ~20 s of wall for the Ray nodes
-                "test_cli_command_options.py",     # 16 s
-                "test_detect_points_saddle.py",    # 19 s
-                "test_cli_calibrate_options.py",   # 21 s
-                "test_dataset.py")                 # 10 s
+                "test_cmd_calibrate.py",           # 19 s (builds flight_b)
+                "test_export_ray_cluster.py",      # 3 s CPU here, but ~18 s of wall for the Ray nodes
+                "test_cli_command_options.py",     # 14 s
+                "test_detect_points_saddle.py",    # 16 s
+                "test_cli_calibrate_options.py",   # 15-17 s
+                "test_dataset.py")                 # 8 s
 
 
 # Modules that run on one worker, one after the other (xdist's loadscope hands out these groups as one unit): the
