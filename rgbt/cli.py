@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 
@@ -34,8 +35,20 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _numpy_without_huge_pages() -> None:
+    """Before numpy is first imported (the ``rgbt`` command; not when numpy is already loaded): numpy's transparent
+    huge pages off, unless ``NUMPY_MADVISE_HUGEPAGE`` is set already. numpy asks for them (madvise) for every array
+    of 4 MB or more; where the kernel zeroes and first compacts memory for each 2 MB page as it is touched (virtual
+    machines in particular) that is most of a render's time: the full ``rgbt demo`` took 132.5 s (76 s of it system
+    time) with them and 74.0 s without on the 2-core development VM, with the same results. Set
+    ``NUMPY_MADVISE_HUGEPAGE=1`` to keep them."""
+    if "numpy" not in sys.modules:
+        os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the ``rgbt`` command; returns the exit code (2 for a named rgbt error, printed as one line)."""
+    _numpy_without_huge_pages()
     argv = sys.argv[1:] if argv is None else list(argv)
     # Only the named command's module is imported (``rgbt calibrate`` does not load torch for ``rgbt export``);
     # ``rgbt --help``, no command or an unknown one get the whole parser (its list and its error message).

@@ -201,3 +201,25 @@ def test_version(capsys):
     with pytest.raises(SystemExit) as e:
         main(["--version"])
     assert e.value.code == 0 and capsys.readouterr().out.strip() == f"rgbt {rgbt.__version__}"
+
+
+def test_the_command_turns_numpys_huge_pages_off_unless_asked(tmp_path):
+    """``rgbt`` (``cli.main``) sets ``NUMPY_MADVISE_HUGEPAGE=0`` before numpy loads, so numpy asks for no transparent
+    huge pages; a value the caller set is kept, and a process that imported numpy first is left alone."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys, rgbt.cli as cli; early = 'numpy' in sys.modules; {pre}cli._numpy_without_huge_pages(); "
+            "import os, numpy; print(early, os.environ.get('NUMPY_MADVISE_HUGEPAGE'), "
+            "numpy._core.multiarray._get_madvise_hugepage())")
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+
+    def run(pre="", **extra):
+        out = subprocess.run([sys.executable, "-c", code.format(pre=pre)], env={**env, **extra}, capture_output=True,
+                             text=True, check=True, timeout=60).stdout.split()
+        return out
+
+    assert run() == ["False", "0", "False"]  # importing rgbt.cli does not load numpy; the switch is set in time
+    assert run(NUMPY_MADVISE_HUGEPAGE="1") == ["False", "1", "True"]
+    assert run(pre="import numpy; ") == ["False", "None", "True"]  # numpy first: nothing changed
