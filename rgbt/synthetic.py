@@ -29,7 +29,16 @@ from tqdm import tqdm
 from rgbt.board import Board, pattern_valid_keys
 from rgbt.calibration import CameraModel, Extrinsics, Homography, RigCalibration, homography_from_extrinsics
 from rgbt.errors import DatasetError
-from rgbt.synthetic_raster import block_mean, blur, bricks, smooth_noise, subsample_rays, vignetting
+from rgbt.synthetic_raster import (
+    block_mean,
+    blur,
+    bricks,
+    keep_recent,
+    read_only,
+    smooth_noise,
+    subsample_rays,
+    vignetting,
+)
 from rgbt.utils import read_json_file
 
 __all__ = [
@@ -205,15 +214,12 @@ class SyntheticRig:
         key = (json.dumps(asdict(board), sort_keys=True, default=str), level)  # every field render() reads
         if key in _TEXTURES:
             _TEXTURES.move_to_end(key)
+            tex, margin = _TEXTURES[key]
         else:
             tex, margin = board.render(ppm)
             # Pre-filter so bilinear sampling at up to ~1.5 texels per pixel does not alias.
-            tex = cv2.GaussianBlur(tex.astype(np.float32) / 255.0, (0, 0), 0.6)
-            tex.flags.writeable = False
-            while _TEXTURES and tex.nbytes + sum(t.nbytes for t, _ in _TEXTURES.values()) > TEXTURE_CACHE_BYTES:
-                _TEXTURES.popitem(last=False)
-            _TEXTURES[key] = (tex, margin)
-        tex, margin = _TEXTURES[key]
+            tex = read_only(cv2.GaussianBlur(tex.astype(np.float32) / 255.0, (0, 0), 0.6))
+            keep_recent(_TEXTURES, key, (tex, margin), TEXTURE_CACHE_BYTES)
         return tex, margin, ppm
 
     def _rows(self, name: str) -> list[slice]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 from collections import OrderedDict
+from typing import Any
 
 import cv2
 import numpy as np
@@ -29,12 +30,23 @@ def subsample_rays(cam: CameraModel, ss: int) -> tuple[np.ndarray, np.ndarray]:
         _RAYS.move_to_end(key)
         return _RAYS[key]
     rays = _rays_of(cam, ss)
-    size = rays[0].nbytes + rays[1].nbytes
-    if size <= RAY_CACHE_BYTES:
-        while _RAYS and size + sum(x.nbytes + y.nbytes for x, y in _RAYS.values()) > RAY_CACHE_BYTES:
-            _RAYS.popitem(last=False)
-        _RAYS[key] = rays
+    keep_recent(_RAYS, key, rays, RAY_CACHE_BYTES)
     return rays
+
+
+def keep_recent(cache: OrderedDict, key: Any, value: tuple, budget: int) -> None:
+    """Keep ``value`` (a tuple; its arrays count) in the LRU ``cache``: the least recently used entries make room
+    so that the arrays kept stay within ``budget`` bytes; a value over the budget on its own is not kept."""
+    size = _nbytes(value)
+    if size > budget:
+        return
+    while cache and size + sum(_nbytes(v) for v in cache.values()) > budget:
+        cache.popitem(last=False)
+    cache[key] = value
+
+
+def _nbytes(value: tuple) -> int:
+    return sum(a.nbytes for a in value if isinstance(a, np.ndarray))
 
 
 def _rays_of(cam: CameraModel, ss: int) -> tuple[np.ndarray, np.ndarray]:
@@ -46,7 +58,7 @@ def _rays_of(cam: CameraModel, ss: int) -> tuple[np.ndarray, np.ndarray]:
     for r in range(0, len(vs), step):
         uu, vv = np.meshgrid(us, vs[r:r + step])
         x[r:r + step], y[r:r + step] = _undistort_normalized(cam, uu, vv)
-    return _read_only(x), _read_only(y)
+    return read_only(x), read_only(y)
 
 
 def _undistort_normalized(cam: CameraModel, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -112,10 +124,11 @@ def vignetting(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     gradient (0 to 0.05) on an (h, w) grid: two read-only float64 arrays, cached."""
     yy, xx = np.arange(h)[:, None], np.arange(w)[None, :]  # broadcast: one (h, w) array, not five
     r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
-    return _read_only(1.0 - 0.12 * r2), _read_only(np.broadcast_to(0.05 * (xx / w), (h, w)))
+    return read_only(1.0 - 0.12 * r2), read_only(np.broadcast_to(0.05 * (xx / w), (h, w)))
 
 
-def _read_only(a: np.ndarray) -> np.ndarray:
+def read_only(a: np.ndarray) -> np.ndarray:
+    """``a``, marked read-only (arrays shared through a cache)."""
     a.flags.writeable = False
     return a
 

@@ -164,15 +164,14 @@ def detections_store(tmp_path_factory) -> Path:
 
 
 @pytest.fixture
-def shared_detections(monkeypatch, detections_store):
+def shared_detections(detections_store):
     """``rgbt.detect.files.detect`` (what every file detection goes through) remembered across this run's tests,
-    in every worker (``helpers.memo_detect``); opt-in per module with
+    in every worker (``helpers.memo_detect`` through ``helpers.detections_shared``); opt-in per module with
     ``pytestmark = pytest.mark.usefixtures("shared_detections")``."""
-    from helpers import memo_detect
+    from helpers import detections_shared
 
-    import rgbt.detect.files as files
-
-    monkeypatch.setattr(files, "detect", memo_detect(files.detect, store=detections_store))
+    with detections_shared(detections_store):
+        yield
 
 
 # --- cli/flaky (issue 13): every test starts from the same global random state

@@ -66,6 +66,9 @@ def size_limits(shape: tuple[int, int], n_circles: int) -> tuple[float, float]:
     return 8.0, 2.0 * h * w / max(4, n_circles)
 
 
+MIN_CONTOUR_POINTS = 6  # a contour with fewer points is a speck of the threshold image, not a circle's outline
+
+
 def _binaries(gray: np.ndarray, dark: bool) -> list[np.ndarray]:
     """Binary images (255 = circle side) from adaptive thresholds at three block sizes and Otsu."""
     h, w = gray.shape
@@ -83,9 +86,8 @@ def _binaries(gray: np.ndarray, dark: bool) -> list[np.ndarray]:
 
 def _ellipse_of(contour: np.ndarray, shape: tuple[int, int], min_area: float,
                 max_area: float) -> tuple[float, ...] | None:
-    """(cx, cy, a, b, angle, area, residual) of a contour that looks like a filled ellipse, else None."""
-    if len(contour) < 6:  # most contours of a threshold image are specks: no area to compute
-        return None
+    """(cx, cy, a, b, angle, area, residual) of a contour (``MIN_CONTOUR_POINTS`` or more points: :func:`find_ellipses`
+    leaves out the specks) that looks like a filled ellipse, else None."""
     area = float(cv2.contourArea(contour))
     if not min_area <= area <= max_area:
         return None
@@ -135,9 +137,9 @@ def find_ellipses(gray: np.ndarray, dark: bool, n_circles: int) -> Ellipses:
             continue
         hier = hier[0]
         # outer boundaries only (a hole's boundary is the other polarity's blob), and not the specks of a threshold
-        # image (fewer than 6 points, most of its contours): picked out at once, not one by one
+        # image (most of its contours): picked out at once, not one by one
         n_points = np.fromiter(map(len, contours), np.int64, len(contours))
-        for k in np.nonzero((hier[:, 3] == -1) & (n_points >= 6))[0].tolist():
+        for k in np.nonzero((hier[:, 3] == -1) & (n_points >= MIN_CONTOUR_POINTS))[0].tolist():
             c = contours[k]
             e = _ellipse_of(c, (h, w), lo, hi)
             if e is not None and _holes_area(contours, hier, k) < 0.1 * e[5]:
